@@ -1,0 +1,379 @@
+"""Static analysis of a scene: mesh, plate, electrode, boundary conditions, load stages.
+
+The stages of a scene, each run only if the scene asks for it:
+
+1. ``prestretch`` (``prestretch.mode = 'stage'``): the unstretched film (mesh / lambda_p)
+   is stretched equibiaxially to the frame by its boundary conditions; the predictor of
+   each step is the homogeneous state diag(l, l, l3) with l3 from S33 = 0.
+2. ``load``: point and edge loads and prescribed displacements ramped to their values.
+3. ``voltage``: the voltage ramped from 0 to ``voltage.value``.
+
+Probe displacements are measured from the state at the start of the first stage after
+the prestretch (the frame configuration), or from the reference if there is none.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import electrode as electrode_mod
+from . import geometry
+from .scene import EPS0, Scene, SceneError
+
+_AXIS = {"x": 0, "y": 1, "z": 2}
+
+
+@dataclass
+class Setup:
+    """Everything built from a scene before solving."""
+
+    scene: Scene
+    plate_mesh: geometry.PlateMesh  # reference mesh (unstretched for prestretch 'stage')
+    mesh: object
+    space: object
+    model: object
+    bc_dofs: np.ndarray
+    stages: list
+    probes: dict[str, tuple[float, float]]  # name -> reference point
+    scale: float  # frame coordinates = scale * reference coordinates
+    A_pre: np.ndarray  # homogeneous prestretch map
+    timings: dict = field(default_factory=dict)
+
+
+def homogeneous_thickness_stretch(stretch: float, mu: float, bulk: float, law: str) -> float:
+    """Thickness stretch :math:`\\lambda_3` of an equibiaxial stretch with :math:`S_{33} = 0`.
+
+    Solves :math:`\\partial W_m/\\partial \\lambda_3 (\\lambda, \\lambda, \\lambda_3) = 0` for the
+    law of ``material.neo_hookean`` by bracketing.
+    """
+    from scipy.optimize import brentq
+
+    def dW(l3):
+        J = stretch * stretch * l3
+        if law == "logJ":
+            return mu * l3 - mu / l3 + bulk * np.log(J) / l3
+        I1 = 2 * stretch**2 + l3**2
+        return mu / 2 * (J ** (-2 / 3) * 2 * l3 - 2 / 3 * J ** (-2 / 3) * I1 / l3) \
+            + bulk * (J - 1) * stretch**2
+
+    return float(brentq(dW, 1e-6, 10.0, xtol=1e-15, rtol=1e-15))
+
+
+def _plate_mesh(scene: Scene, extra_points) -> geometry.PlateMesh:
+    g = scene["geometry"]
+    if g["type"] == "mesh_file":
+        return geometry.read_mesh(scene.mesh_path)
+    (x0, y0), (lx, ly) = g["lower"], g["size"]
+    if g["mesh"] == "gmsh":
+        return geometry.gmsh_rectangle(x0, y0, lx, ly, g["element_size"], cell_type=g["cell_type"],
+                                       embed_points=extra_points, seed=g["seed"])
+    nx, ny = g["divisions"]
+    return geometry.rectangle(x0, y0, lx, ly, nx, ny, cell_type=g["cell_type"],
+                              grading=tuple(g["grading"]), distortion=g["distortion"],
+                              seed=g["seed"])
+
+
+def _affine_values(space, A: np.ndarray) -> np.ndarray:
+    """Q values of the affine state r = A X (restores the current state)."""
+    saved = space.q.x.array.copy()
+    space.set_affine(A)
+    values = space.q.x.array.copy()
+    space.q.x.array[:] = saved
+    space.prolong()
+    return values
+
+
+def _edge_facets(msh, box, edge: str):
+    import dolfinx.mesh as dmesh
+
+    xmin, ymin, xmax, ymax = box
+    tol = 1e-9 * max(xmax - xmin, ymax - ymin)
+    where = {"left": lambda x: np.abs(x[0] - xmin) < tol,
+             "right": lambda x: np.abs(x[0] - xmax) < tol,
+             "bottom": lambda x: np.abs(x[1] - ymin) < tol,
+             "top": lambda x: np.abs(x[1] - ymax) < tol}[edge]
+    msh.topology.create_connectivity(1, 2)
+    facets = dmesh.locate_entities_boundary(msh, 1, where)
+    if msh.comm.allreduce(len(facets)) == 0:
+        raise SceneError(f"no mesh edge lies on the '{edge}' side of the domain")
+    return facets
+
+
+def _bc_components(variant: str, kind: str, edge: str, listed) -> list[tuple[str, int]]:
+    """(field, component) pairs fixed by a boundary condition of a given kind."""
+    fields = ("r", "r_x", "r_y", "r_z") if variant == "ancf" else ("r", "r_z")
+    if kind == "clamped":
+        return [(f, c) for f in fields for c in range(3)]
+    if kind == "pinned":
+        out = [("r", c) for c in range(3)]
+        if variant == "ancf":
+            tangential = {"left": "r_y", "right": "r_y", "bottom": "r_x", "top": "r_x"}
+            grads = [tangential[edge]] if edge in tangential else []
+            if edge in ("boundary", "point"):
+                grads = []
+            out += [(g, c) for g in grads for c in range(3)]
+        return out
+    if kind == "symmetry":
+        n = 0 if edge in ("left", "right") else 1
+        tangential = "r_y" if n == 0 else "r_x"
+        out = [("r", n), ("r_z", n)]
+        if variant == "ancf":
+            out.append((tangential, n))
+        return out
+    return [(c.partition(".")[0], _AXIS[c.partition(".")[2]]) for c in listed]
+
+
+def _boundary_dofs(scene: Scene, space, msh, box, scale) -> tuple[np.ndarray, np.ndarray]:
+    """Dirichlet DOFs and the prescribed displacement increment per DOF (r only)."""
+    import dolfinx.mesh as dmesh
+
+    from .model import vertex_at
+
+    variant = scene["plate"]["variant"]
+    all_dofs, disp = [], []
+    for i, bc in enumerate(scene["bc"]):
+        where = bc["where"]
+        if where == "point":
+            pt = np.asarray(bc["at"]) / scale
+            if not vertex_at(msh, pt):
+                raise SceneError(f"bc[{i}].at: the point {bc['at']} is not a mesh vertex")
+            h = 1e-8 * max(box[2] - box[0], box[3] - box[1])
+            ents = [(0, dmesh.locate_entities(
+                msh, 0, lambda x, p=pt: np.hypot(x[0] - p[0], x[1] - p[1]) < h), "point")]
+        elif where == "boundary":
+            ents = [(1, _edge_facets(msh, box, e), e) for e in ("left", "right", "bottom", "top")]
+        else:
+            ents = [(1, _edge_facets(msh, box, where), where)]
+        for dim, entities, edge in ents:
+            for fld, comp in _bc_components(variant, bc["type"], edge, bc["components"]):
+                dofs = space.dofs(fld, comp, dim, entities)
+                all_dofs.append(dofs)
+                d = bc["displacement"][comp] if fld == "r" else 0.0
+                disp.append(np.full(len(dofs), d))
+    if not all_dofs:
+        return np.zeros(0, np.int32), np.zeros(0)
+    # A DOF named by several conditions keeps the displacement of the last one.
+    prescribed = dict(zip(np.concatenate(all_dofs).tolist(), np.concatenate(disp).tolist(),
+                          strict=True))
+    dofs = np.array(sorted(prescribed), dtype=np.int32)
+    return dofs, np.array([prescribed[d] for d in dofs])
+
+
+def build(scene: Scene, log: Callable[[str], None] | None = None) -> Setup:
+    """Build mesh, spaces, forms, boundary conditions and stages of a static scene.
+
+    Raises:
+        SceneError: for problems only visible once the mesh exists (a point condition
+            that is not at a vertex, an edge without mesh edges).
+    """
+    from mpi4py import MPI
+
+    from . import kinematics, model as model_mod, solvers
+
+    log = log or (lambda _m: None)
+    t0 = time.perf_counter()
+    pre = scene["prestretch"]
+    lam_p = pre["stretch"] if pre["mode"] == "stage" else 1.0
+    points_of_interest = [p["at"] for p in scene["probe"]] + \
+        [ld["at"] for ld in scene["load"] if ld["type"] == "point"] + \
+        [bc["at"] for bc in scene["bc"] if bc["where"] == "point"]
+    pm = _plate_mesh(scene, points_of_interest)
+    if lam_p != 1.0:
+        pm = geometry.PlateMesh(pm.points / lam_p, pm.cells, pm.cell_type)
+    msh = geometry.to_dolfinx(pm, MPI.COMM_WORLD)
+    box = pm.bounding_box()
+    plate, mat = scene["plate"], scene["material"]
+    H = plate["thickness"]
+    if pre["mode"] == "reference":
+        H = H / pre["stretch"] ** 2
+    mu = mat["shear_modulus"]
+    bulk = mat["bulk_modulus"] if mat["bulk_modulus"] >= 0 else mat["bulk_ratio"] * mu
+    material = model_mod.Material(mu, bulk, mat["law"], mat["relative_permittivity"] * EPS0,
+                                  mat["density"])
+    space = kinematics.plate_space(msh, plate["variant"], plate["degree"])
+    el = scene["electrode"]
+    width = el["heaviside_width"]
+    if width <= 0:
+        width = 1.5 * float(np.mean(np.linalg.norm(
+            pm.points[pm.edges()[:, 0]] - pm.points[pm.edges()[:, 1]], axis=1))) * lam_p
+    edge_loads, point_loads = [], []
+    for i, ld in enumerate(scene["load"]):
+        if ld["type"] == "edge":
+            edge_loads.append((_edge_facets(msh, box, ld["edge"]), ld["force"]))
+        else:
+            pt = np.asarray(ld["at"]) / lam_p
+            if not model_mod.vertex_at(msh, pt):
+                raise SceneError(f"load[{i}].at: the point {ld['at']} is not a mesh vertex")
+            point_loads.append((pt, ld["force"]))
+    t1 = time.perf_counter()
+    model = model_mod.PlateModel(
+        space, H, material, quadrature_degree=plate["quadrature_degree"],
+        thickness_points=plate["thickness_points"],
+        electrode="full" if el["type"] == "full" else "levelset",
+        heaviside_width=width, heaviside_floor=el["heaviside_floor"],
+        edge_loads=edge_loads, point_loads=point_loads)
+    t2 = time.perf_counter()
+    if el["type"] == "shapes":
+        model.set_level_set(lambda x, y: electrode_mod.level_set_from_shapes(
+            el["shapes"], lam_p * x, lam_p * y))
+    elif el["type"] == "expression":
+        model.set_level_set(lambda x, y: electrode_mod.level_set_from_expression(
+            el["expression"], lam_p * x, lam_p * y))
+
+    bc_dofs, bc_disp = _boundary_dofs(scene, space, msh, box, lam_p)
+    l3 = homogeneous_thickness_stretch(lam_p, mu, bulk, mat["law"]) if lam_p != 1.0 else 1.0
+    A_pre = np.diag([lam_p, lam_p, l3])
+    stages = []
+    base = _affine_values(space, A_pre)
+    if lam_p != 1.0:
+        def predictor(s, sp, lp=lam_p):
+            lam = 1 + s * (lp - 1)
+            sp.set_affine(np.diag([lam, lam, homogeneous_thickness_stretch(
+                lam, mu, bulk, mat["law"])]))
+        stages.append(solvers.Stage("prestretch", pre["steps"], bc_target=base,
+                                    predictor=predictor))
+    has_loads = bool(scene["load"]) or bool(np.any(bc_disp != 0))
+    target = base.copy()
+    target[bc_dofs] += bc_disp
+    if has_loads:
+        stages.append(solvers.Stage("load", scene["loads"]["steps"], load_factor=(0.0, 1.0),
+                                    bc_target=target))
+    lf = 1.0 if has_loads else 0.0
+    if scene["voltage"]["value"] != 0.0:
+        stages.append(solvers.Stage("voltage", scene["voltage"]["steps"],
+                                    voltage=(0.0, scene["voltage"]["value"]),
+                                    load_factor=(lf, lf), bc_target=target))
+    for st in stages:
+        st.max_cuts = scene["solver"]["max_cuts"]
+    probes = {p["name"]: (p["at"][0] / lam_p, p["at"][1] / lam_p) for p in scene["probe"]}
+    if probes:
+        space.evaluate(np.array(list(probes.values())))  # raises if a probe is outside
+    timings = {"mesh": t1 - t0, "forms": t2 - t1, "setup": time.perf_counter() - t0}
+    log(f"mesh: {pm.num_cells} {pm.cell_type} cells, {space.Q.dofmap.index_map.size_global * space.Q.dofmap.index_map_bs} unknowns ({plate['variant']})")
+    return Setup(scene, pm, msh, space, model, bc_dofs, stages, probes, lam_p, A_pre, timings)
+
+
+@dataclass
+class Outcome:
+    """What a static run produced (the CLI writes it to disk)."""
+
+    setup: Setup
+    status: str
+    message: str
+    stage_results: list
+    probes: dict[str, dict]
+    history: dict
+    energies: dict
+    electrode_area: float
+    timings: dict
+
+
+def solve(setup: Setup, log: Callable[[str], None] | None = None,
+          newton_log: Callable[[int, float], None] | None = None) -> Outcome:
+    """Run the stages of a built scene; stop at the first stage that does not converge."""
+    from . import solvers
+
+    log = log or (lambda _m: None)
+    sc = setup.scene["solver"]
+    opts = solvers.NewtonOptions(rtol=sc["rtol"], atol=None if sc["atol"] <= 0 else sc["atol"],
+                                 max_it=sc["max_iterations"], linesearch=sc["linesearch"],
+                                 monitor=newton_log)
+    t0 = time.perf_counter()
+    solver = solvers.NewtonSolver(setup.model, setup.bc_dofs, opts)
+    names = list(setup.probes)
+    pts = np.array([setup.probes[n] for n in names]) if names else np.zeros((0, 2))
+    baseline = {"r": np.column_stack([pts, np.zeros(len(pts))]) if names else None}
+
+    def probe():
+        if not names:
+            return {}
+        r = setup.space.evaluate(pts)
+        return {n: (r[i] - baseline["r"][i]).tolist() for i, n in enumerate(names)}
+
+    results, status, message = [], solvers.STATUS_OK, "converged"
+    for stage in setup.stages:
+        if stage.name != "prestretch" and names and baseline.get("frozen") is None:
+            baseline["r"], baseline["frozen"] = setup.space.evaluate(pts), True
+        res = solvers.run_stage(solver, stage, probe, log)
+        results.append(res)
+        if res.status != solvers.STATUS_OK:
+            status, message = res.status, res.message
+            break
+    t_solve = time.perf_counter() - t0
+    history = {"stage": [], "s": [], "voltage": [], "load_factor": [], "newton_iterations": [],
+               "negative_eigenvalues": [], "probes": {n: [] for n in names}}
+    for res in results:
+        for rec in res.steps:
+            for k in ("stage", "s", "voltage", "load_factor", "newton_iterations",
+                      "negative_eigenvalues"):
+                history[k].append(getattr(rec, k))
+            for n in names:
+                history["probes"][n].append(rec.probes[n])
+    final = setup.space.evaluate(pts) if names else np.zeros((0, 3))
+    probes = {n: {"at": list(setup.scene["probe"][i]["at"]), "position": final[i].tolist(),
+                  "displacement": (final[i] - baseline["r"][i]).tolist()}
+              for i, n in enumerate(names)}
+    return Outcome(setup, status, message, results, probes, history, setup.model.energies(),
+                   setup.model.electrode_area(), {"solve": t_solve})
+
+
+def nodal_fields(setup: Setup) -> dict[str, np.ndarray] | None:
+    """Vertex fields gathered on rank 0 (None elsewhere), in the exchange-format layout.
+
+    Reference coordinates are those of the model's reference mid-plane (for prestretch
+    'stage' the unstretched film).  ANCF results also carry the nodal gradients.
+    """
+    import dolfinx.fem as fem
+
+    space, msh = setup.space, setup.mesh
+    if space.variant == "ancf":
+        im = space.Q.dofmap.index_map
+        n = im.size_local
+        X = space.Q.tabulate_dof_coordinates()[:n]
+        blocks = space.q.x.array.reshape(-1, 12)[:n]
+        local = {"reference_coordinates": X, "position": blocks[:, 0:3],
+                 "r_x": blocks[:, 3:6], "r_y": blocks[:, 6:9], "r_z": blocks[:, 9:12]}
+    else:
+        V1 = fem.functionspace(msh, ("Lagrange", 1, (3,)))
+        n = V1.dofmap.index_map.size_local
+        r0, d = space.fields
+        out = {}
+        for name, expr in (("position", r0), ("r_z", d)):
+            f = fem.Function(V1)
+            f.interpolate(fem.Expression(expr, V1.element.interpolation_points))
+            out[name] = f.x.array.reshape(-1, 3)[:n]
+        local = {"reference_coordinates": V1.tabulate_dof_coordinates()[:n], **out}
+    X = local["reference_coordinates"].copy()
+    X[:, 2] = 0.0
+    local["reference_coordinates"] = X
+    local["displacement"] = local["position"] - X
+    model = setup.model
+    if model.phi is not None:
+        phi = model.phi
+        Vp = phi.function_space
+        ip = Vp.dofmap.index_map.size_local
+        # degree-1 Lagrange on the same mesh: match vertices by coordinates
+        xp = Vp.tabulate_dof_coordinates()[:ip, :2]
+        order = _match(X[:, :2], xp)
+        local["indicator"] = electrode_mod.heaviside_np(
+            phi.x.array[:ip][order], model.heaviside_width, model.heaviside_floor)
+    else:
+        local["indicator"] = np.ones(len(X))
+    gathered = {k: msh.comm.gather(v, root=0) for k, v in local.items()}
+    if msh.comm.rank != 0:
+        return None
+    return {k: np.concatenate(v) for k, v in gathered.items()}
+
+
+def _match(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Indices ``i`` with ``b[i] == a`` row by row (same point sets)."""
+    from scipy.spatial import cKDTree
+
+    dist, idx = cKDTree(b).query(a)
+    if len(dist) and dist.max() > 1e-9 * (np.ptp(b) + 1e-300):
+        raise RuntimeError("vertex sets do not match")
+    return idx

@@ -1,0 +1,212 @@
+"""The ``dea-fenicsx`` command line: run scenes, check them, document them.
+
+Exit codes: 0 done; 2 bad input (nothing written); 3 the solver stopped early
+(electromechanical instability or divergence; the results up to the last converged step
+are written, with that status); 1 an unexpected error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import sys
+import time
+from pathlib import Path
+
+EXIT_OK, EXIT_ERROR, EXIT_INPUT, EXIT_STOPPED = 0, 1, 2, 3
+
+
+def _interactive() -> bool:
+    return sys.stderr.isatty() and not os.environ.get("CI")
+
+
+def _printer(enabled: bool):
+    def log(msg: str) -> None:
+        if enabled:
+            print(msg, file=sys.stderr, flush=True)
+    return log
+
+
+def _run(args) -> int:
+    from . import scene as scene_mod
+
+    try:
+        scene = scene_mod.load(args.scene)
+    except scene_mod.SceneError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return EXIT_INPUT
+    out = Path(args.out) if args.out else Path("results") / scene.name
+    verbose = args.verbose or (_interactive() and not args.quiet)
+    log = _printer(verbose)
+    newton_log = ((lambda it, norm: log(f"    Newton {it:2d}  |R| = {norm:.3e}"))
+                  if args.verbose else None)
+    if args.no_figures:
+        scene.data["output"]["figures"] = []
+
+    import dolfinx_solver  # noqa: F401  (must precede dolfinx)
+
+    from . import analysis
+
+    t0 = time.perf_counter()
+    try:
+        setup = analysis.build(scene, log)
+    except scene_mod.SceneError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return EXIT_INPUT
+    outcome = analysis.solve(setup, log, newton_log)
+    tmp = out.parent / f".{out.name}.partial-{os.getpid()}"
+    try:
+        tmp.mkdir(parents=True, exist_ok=False)
+        _write_outputs(outcome, tmp, log)
+        if out.exists():
+            if not (out / "results.json").exists():
+                raise RuntimeError(f"refusing to replace {out}: it is not a result directory")
+            shutil.rmtree(out)
+        tmp.rename(out)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp)
+    probes = ", ".join(f"{n}: u = ({p['displacement'][0]:.4e}, {p['displacement'][1]:.4e}, "
+                       f"{p['displacement'][2]:.4e}) m" for n, p in outcome.probes.items())
+    print(f"{scene.name}: {outcome.status} ({time.perf_counter() - t0:.1f} s) -> {out}"
+          + (f"; {probes}" if probes else ""))
+    if outcome.status != "converged":
+        print(f"stopped: {outcome.message}", file=sys.stderr)
+        return EXIT_STOPPED
+    return EXIT_OK
+
+
+def _write_outputs(outcome, directory: Path, log) -> None:
+    """results.json, fields.npz, VTX fields and figures into ``directory``."""
+    import dolfinx
+
+    from . import __version__, analysis, results
+
+    setup = outcome.setup
+    sc = setup.scene
+    t0 = time.perf_counter()
+    fields = analysis.nodal_fields(setup) if sc["output"]["fields"] or sc["output"]["figures"] \
+        else None
+    stages = [{"name": st.name, "status": r.status, "steps": len(r.steps), "cuts": r.cuts,
+               "newton_iterations": r.newton_iterations, "seconds": r.seconds,
+               "last_voltage": r.last_voltage}
+              for st, r in zip(setup.stages, outcome.stage_results, strict=False)]
+    space = setup.space
+    result = {
+        "solver": {"name": "dea-fenicsx", "version": __version__, "dolfinx": dolfinx.__version__,
+                   "variant": space.variant},
+        "scene": {"name": sc.name, "file": str(sc.path) if sc.path else None},
+        "status": outcome.status, "message": outcome.message,
+        "mesh": {"cells": int(setup.plate_mesh.num_cells),
+                 "vertices": int(setup.plate_mesh.num_points),
+                 "unknowns": int(space.Q.dofmap.index_map.size_global
+                                 * space.Q.dofmap.index_map_bs)},
+        "probes": outcome.probes, "history": outcome.history, "energies": outcome.energies,
+        "electrode_area": outcome.electrode_area, "stages": stages,
+        "last_converged_voltage": float(setup.model.voltage.value),
+        "steps": sum(len(r.steps) for r in outcome.stage_results),
+        "newton_iterations": sum(r.newton_iterations for r in outcome.stage_results),
+        "timings": {**setup.timings, **outcome.timings},
+    }
+    if setup.mesh.comm.rank == 0:
+        results.write(directory, result, fields if sc["output"]["fields"] else None)
+    if sc["output"]["fields"]:
+        _write_vtx(setup, directory / "fields.bp")
+    if sc["output"]["figures"] and setup.mesh.comm.rank == 0:
+        _figures(setup, fields, directory, sc["output"]["figures"], sc["output"]["displacement_scale"])
+    result["timings"]["output"] = time.perf_counter() - t0
+    if setup.mesh.comm.rank == 0:
+        results.write(directory, result, None)
+    log(f"wrote {directory}")
+
+
+def _write_vtx(setup, path: Path) -> None:
+    import dolfinx.fem as fem
+    import dolfinx.io as dio
+    import ufl
+
+    V1 = fem.functionspace(setup.mesh, ("Lagrange", 1, (3,)))
+    u = fem.Function(V1, name="displacement")
+    r0, _ = setup.space.fields
+    X = ufl.SpatialCoordinate(setup.mesh)
+    u.interpolate(fem.Expression(r0 - ufl.as_vector([X[0], X[1], 0.0]),
+                                 V1.element.interpolation_points))
+    with dio.VTXWriter(setup.mesh.comm, str(path), [u], engine="BP4") as vtx:
+        vtx.write(0.0)
+
+
+def _figures(setup, fields, directory: Path, which, scale) -> None:
+    import numpy as np
+
+    from . import figures
+    from .analysis import _match
+
+    pm = setup.plate_mesh
+    lam = setup.scale
+    frame = pm.points * lam  # draw in scene (frame) coordinates
+    order = _match(pm.points, fields["reference_coordinates"][:, :2])
+    ind = fields["indicator"][order]
+    probes = {n: (x * lam, y * lam) for n, (x, y) in setup.probes.items()}
+    if "electrode" in which:
+        figures.electrode_layout(frame, pm.cells, ind, directory / "electrode.png",
+                                 title=f"{setup.scene.name}: electrode", probes=probes)
+    if "deformed" in which:
+        # displacement from the frame configuration (the reference without prestretch)
+        base = np.column_stack([frame, np.zeros(len(frame))])
+        figures.deformed_plate(base, pm.cells, fields["position"][order] - base,
+                               directory / "deformed.png",
+                               title=f"{setup.scene.name}: displacement [m]",
+                               scale=scale, indicator=ind, probes=probes)
+
+
+def _check(args) -> int:
+    from . import scene as scene_mod
+
+    try:
+        sc = scene_mod.load(args.scene)
+    except scene_mod.SceneError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return EXIT_INPUT
+    print(f"{args.scene}: valid scene '{sc.name}'")
+    return EXIT_OK
+
+
+def _keys(_args) -> int:
+    from . import scene as scene_mod
+
+    print(scene_mod.key_table())
+    return EXIT_OK
+
+
+def main(argv=None) -> int:
+    """Entry point of the ``dea-fenicsx`` console script."""
+    parser = argparse.ArgumentParser(
+        prog="dea-fenicsx",
+        description="Dielectric elastomer plates (ANCF / Lagrange) in FEniCSx: run scenes.")
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("run", help="solve a scene and write results, fields and figures",
+                       description="Solve a scene (TOML) and write results.json, fields.npz, "
+                       "VTX fields and PNG figures into OUT (default results/<scene name>). "
+                       "Exit 0 done, 2 bad scene (nothing written), 3 solver stopped early "
+                       "(instability/divergence; results up to the last converged step).")
+    p.add_argument("scene", help="scene file (.toml)")
+    p.add_argument("--out", help="output directory (replaced only when the run is complete)")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.add_argument("--verbose", action="store_true", help="progress and Newton iterations")
+    p.add_argument("--no-figures", action="store_true", help="skip the figures (no pyvista)")
+    p.set_defaults(func=_run)
+    p = sub.add_parser("check", help="validate a scene without running it",
+                       description="Validate a scene; exit 2 with a message naming the key if "
+                       "it is not valid.")
+    p.add_argument("scene")
+    p.set_defaults(func=_check)
+    p = sub.add_parser("keys", help="print every scene key with unit, default and meaning",
+                       description="Print the scene key reference as a Markdown table.")
+    p.set_defaults(func=_keys)
+    args = parser.parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,122 @@
+"""Electrode description: a level set on the design domain and its smoothed Heaviside.
+
+The electrode is :math:`\\Omega_e = \\{\\varphi > 0\\}` on the plate's mid-plane.  The
+level set :math:`\\varphi` is carried by the vertex values of a degree-1 Lagrange field
+(bilinear on quadrilaterals), and enters the forms through the smoothed Heaviside
+
+.. math::  H_s(\\varphi) = \\begin{cases} \\alpha_H & \\varphi < -\\Delta \\\\
+   \\frac{3(1-\\alpha_H)}{4}\\left(\\frac{\\varphi}{\\Delta} - \\frac{\\varphi^3}{3\\Delta^3}\\right)
+   + \\frac{1+\\alpha_H}{2} & |\\varphi| \\le \\Delta \\\\ 1 & \\varphi > \\Delta \\end{cases}
+
+whose derivative, the smoothed Dirac :math:`\\delta_s = H_s'`, is the sensitivity band.
+
+A scene gives :math:`\\varphi` as a list of shapes (signed distances, positive inside,
+combined in order by union "add" and difference "remove") or as an expression in x, y.
+"""
+
+from __future__ import annotations
+
+import ast
+import operator
+
+import numpy as np
+
+import ufl
+
+SHAPES = ("full", "circle", "rectangle")
+
+
+def heaviside(phi, width, floor=0.0):
+    """UFL smoothed Heaviside :math:`H_s(\\varphi)` of half-width ``width`` and floor ``floor``."""
+    s = phi / width
+    poly = 3 * (1 - floor) / 4 * (s - s**3 / 3) + (1 + floor) / 2
+    return ufl.conditional(ufl.gt(phi, width), 1.0,
+                           ufl.conditional(ufl.lt(phi, -width), floor, poly))
+
+
+def heaviside_np(phi: np.ndarray, width: float, floor: float = 0.0) -> np.ndarray:
+    """NumPy twin of :func:`heaviside` (for figures and checks)."""
+    s = np.clip(np.asarray(phi) / width, -1.0, 1.0)
+    return 3 * (1 - floor) / 4 * (s - s**3 / 3) + (1 + floor) / 2
+
+
+def _shape_distance(shape: dict, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Signed distance, positive inside, of one shape at points (x, y)."""
+    kind = shape["type"]
+    if kind == "full":
+        return np.full_like(x, np.inf)
+    if kind == "circle":
+        cx, cy = shape["center"]
+        return shape["radius"] - np.hypot(x - cx, y - cy)
+    if kind == "rectangle":
+        (x0, y0), (x1, y1) = shape["lower"], shape["upper"]
+        dx = np.maximum(x0 - x, x - x1)
+        dy = np.maximum(y0 - y, y - y1)
+        outside = np.hypot(np.maximum(dx, 0), np.maximum(dy, 0))
+        inside = np.minimum(np.maximum(dx, dy), 0)
+        return -(outside + inside)
+    raise ValueError(f"unknown electrode shape '{kind}' (expected one of {SHAPES})")
+
+
+def shape_bounds(shape: dict) -> tuple[float, float, float, float] | None:
+    """Bounding box (xmin, ymin, xmax, ymax) of a shape, None for 'full'."""
+    if shape["type"] == "circle":
+        (cx, cy), r = shape["center"], shape["radius"]
+        return cx - r, cy - r, cx + r, cy + r
+    if shape["type"] == "rectangle":
+        (x0, y0), (x1, y1) = shape["lower"], shape["upper"]
+        return x0, y0, x1, y1
+    return None
+
+
+def level_set_from_shapes(shapes: list[dict], x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """:math:`\\varphi` at points from shapes applied in order (add: max, remove: min with -d).
+
+    Infinite values ("full") are clipped to a large finite number so that the field is
+    finite everywhere.
+    """
+    phi = np.full_like(np.asarray(x, dtype=float), -np.inf)
+    for shape in shapes:
+        dist = _shape_distance(shape, x, y)
+        phi = np.maximum(phi, dist) if shape.get("mode", "add") == "add" else np.minimum(phi, -dist)
+    span = np.ptp(x) + np.ptp(y) + 1.0
+    return np.clip(phi, -10 * span, 10 * span)
+
+
+_OPS = {ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.mul,
+        ast.Div: operator.truediv, ast.Pow: operator.pow, ast.USub: operator.neg,
+        ast.UAdd: operator.pos}
+_FUNCS = {"sqrt": np.sqrt, "abs": np.abs, "sin": np.sin, "cos": np.cos, "exp": np.exp,
+          "tanh": np.tanh, "min": np.minimum, "max": np.maximum, "hypot": np.hypot}
+_CONSTS = {"pi": np.pi}
+
+
+def level_set_from_expression(expr: str, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Evaluate an arithmetic expression in x, y [m] (no other names; a safe subset of Python).
+
+    Allowed: numbers, x, y, pi, + - * / **, and sqrt, abs, sin, cos, exp, tanh, min, max, hypot.
+    Raises ValueError naming the offending part otherwise.
+    """
+    try:
+        tree = ast.parse(expr, mode="eval")
+    except SyntaxError as err:
+        raise ValueError(f"cannot parse level-set expression '{expr}': {err.msg}") from None
+    names = {"x": np.asarray(x, float), "y": np.asarray(y, float), **_CONSTS}
+
+    def ev(node):
+        if isinstance(node, ast.Expression):
+            return ev(node.body)
+        if isinstance(node, ast.Constant) and isinstance(node.value, (int, float)):
+            return float(node.value)
+        if isinstance(node, ast.Name) and node.id in names:
+            return names[node.id]
+        if isinstance(node, ast.BinOp) and type(node.op) in _OPS:
+            return _OPS[type(node.op)](ev(node.left), ev(node.right))
+        if isinstance(node, ast.UnaryOp) and type(node.op) in _OPS:
+            return _OPS[type(node.op)](ev(node.operand))
+        if (isinstance(node, ast.Call) and isinstance(node.func, ast.Name)
+                and node.func.id in _FUNCS and not node.keywords):
+            return _FUNCS[node.func.id](*[ev(a) for a in node.args])
+        raise ValueError(f"level-set expression '{expr}': '{ast.unparse(node)}' is not allowed")
+
+    return np.broadcast_to(ev(tree), np.shape(x)).astype(float)

@@ -1,0 +1,316 @@
+"""Plate kinematics: the ANCF plate and the Lagrange director plate, written in UFL.
+
+Both variants describe the position of a material point of a plate of reference
+thickness :math:`H` as
+
+.. math::  r(x, y, z) = r_0(x, y) + z\\, d(x, y), \\qquad z \\in [-H/2, H/2],
+
+so the deformation gradient is :math:`F = [\\partial_x r_0 + z \\partial_x d,\\;
+\\partial_y r_0 + z \\partial_y d,\\; d]` (columns).  They differ in how
+:math:`r_0` and :math:`d` are interpolated.
+
+``ancf``
+    The fully parameterized 4-node ANCF plate (Mikkola & Shabana 2003): each vertex
+    carries :math:`q_k = [r, r_x, r_y, r_z]` (12 numbers, 48 per element).  In a
+    cell, :math:`r_0` is the 12-term ACM interpolant of the corner values and
+    parametric derivatives, and :math:`d = r_z` is bilinear.  On a rectangle this
+    *is* the Mikkola-Shabana element.  DOLFINx has no Hermite map, so the element
+    lives in a *broken* (cell-local) space :math:`W_b` and the global coordinates
+    :math:`q` (a continuous vertex space :math:`Q`, block size 12) are mapped to it by
+    a sparse matrix :math:`T` (``w_b = T q``) with, at corner :math:`k` of each cell,
+
+    .. math::  \\partial r/\\partial \\xi = r_x J_{00} + r_y J_{10},\\quad
+               \\partial r/\\partial \\eta = r_x J_{01} + r_y J_{11},
+
+    :math:`J = \\partial x/\\partial \\xi` of the bilinear cell map at the corner.
+    The residual and tangent are :math:`R = T^T R_b`, :math:`K = T^T K_b T` with
+    :math:`R_b, K_b` from ``ufl.derivative``.  Because the ACM space contains the
+    bilinear geometry map, any affine deformation is reproduced exactly on any
+    quadrilateral mesh (the patch test), which a continuous custom element is not
+    (``shared/research/ancf_probe.md``).  Parallel: rows of :math:`T` belong to cells
+    and columns to vertices, so PETSc's parallel layouts hold it as is.
+
+``lagrange``
+    Absolute nodal coordinates in Lagrange spaces: :math:`r_0` in vector Q\\ :sub:`p`
+    (P\\ :sub:`p` on triangles) and :math:`d` in vector Q\\ :sub:`p-1`; here
+    :math:`T = I` and the form space is the state space.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+import basix
+import basix.ufl
+import ufl
+
+# Field offsets of the ANCF vertex block q_k = [r, r_x, r_y, r_z] (3 components each).
+FIELDS = {"r": 0, "r_x": 1, "r_y": 2, "r_z": 3}
+# Vertices of the DOLFINx reference quadrilateral, in its (tensor-product) order.
+_REF_VERTICES = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, 1.0]])
+
+
+def acm_element() -> basix.finite_element.FiniteElement:
+    """The broken 12-DOF ACM (incomplete bicubic Hermite) element on the unit square.
+
+    Span :math:`\\{1, \\xi, \\eta, \\xi^2, \\xi\\eta, \\eta^2, \\xi^3, \\xi^2\\eta,
+    \\xi\\eta^2, \\eta^3, \\xi^3\\eta, \\xi\\eta^3\\}`; DOF :math:`3k + j` at reference vertex
+    :math:`k` is the value (j = 0), :math:`\\partial_\\xi` (j = 1) or :math:`\\partial_\\eta`
+    (j = 2).  All DOFs are attached to the cell interior, so the space is discontinuous
+    and no DOF is shared between cells (its continuity comes from :math:`T`).
+    """
+    cell = basix.CellType.quadrilateral
+    pts, wts = basix.make_quadrature(cell, 8)
+    legendre = basix.tabulate_polynomials(basix.PolynomialType.legendre, cell, 3, pts)
+    xi, eta = pts[:, 0], pts[:, 1]
+    monomials = [xi**0, xi, eta, xi**2, xi * eta, eta**2,
+                 xi**3, xi**2 * eta, xi * eta**2, eta**3, xi**3 * eta, xi * eta**3]
+    wcoeffs = np.array([[np.sum(m * p * wts) for p in legendre] for m in monomials])
+    no_points = [np.zeros((0, 2)) for _ in range(4)]
+    no_matrix = [np.zeros((0, 1, 0, 3)) for _ in range(4)]
+    interior = np.zeros((12, 1, 4, 3))
+    for k in range(4):
+        for j in range(3):
+            interior[3 * k + j, 0, k, j] = 1.0
+    return basix.create_custom_element(
+        cell, [], wcoeffs, [no_points, no_points, [_REF_VERTICES]],
+        [no_matrix, no_matrix, [interior]], 1, basix.MapType.identity,
+        basix.SobolevSpace.L2, True, 3, 3, basix.PolysetType.standard)
+
+
+def deformation_gradient(r0, d, z):
+    """:math:`F(z) = [\\partial_x r_0 + z\\,\\partial_x d,\\ \\partial_y r_0 + z\\,\\partial_y d,\\ d]`."""
+    g0, g1 = ufl.grad(r0), ufl.grad(d)
+    return ufl.as_matrix([[g0[i, 0] + z * g1[i, 0], g0[i, 1] + z * g1[i, 1], d[i]]
+                          for i in range(3)])
+
+
+def thickness_rule(H: float, n: int) -> list[tuple[float, float]]:
+    """Gauss-Legendre points and weights :math:`(z_g, w_g)` on :math:`[-H/2, H/2]`.
+
+    Two points integrate the energy of a homogeneous state exactly (F is linear in z
+    and constant for membrane states); bending needs at least two.
+    """
+    x, w = np.polynomial.legendre.leggauss(n)
+    return [(0.5 * H * xg, 0.5 * H * wg) for xg, wg in zip(x, w, strict=True)]
+
+
+@dataclass
+class PlateSpace:
+    """Function spaces and the map between global coordinates and form coefficients.
+
+    Attributes:
+        variant: "ancf" or "lagrange".
+        mesh: the DOLFINx mesh of the reference mid-plane (gdim 2).
+        W: the space the UFL forms are written on (mixed :math:`r_0 \\times d`).
+        Q: the space of the unknowns (``Q is W`` for the Lagrange variant).
+        w: the form coefficient on W; :math:`r_0, d` = ``ufl.split(w)``.
+        q: the unknowns on Q.
+        T: PETSc matrix with ``w = T q`` (None for Lagrange, i.e. identity).
+    """
+
+    variant: str
+    mesh: object
+    W: object
+    Q: object
+    w: object
+    q: object
+    T: object
+
+    @property
+    def fields(self):
+        """UFL expressions :math:`(r_0, d)` of the form coefficient."""
+        return ufl.split(self.w)
+
+    def prolong(self) -> None:
+        """Update the form coefficient from the unknowns: :math:`w = T q`."""
+        if self.T is None:
+            return
+        self.q.x.scatter_forward()
+        self.T.mult(self.q.x.petsc_vec, self.w.x.petsc_vec)
+        self.w.x.scatter_forward()
+
+    def restrict_vector(self, b_form, b_state) -> None:
+        """:math:`b = T^T b_b` (or a copy for the Lagrange variant)."""
+        if self.T is None:
+            b_form.copy(b_state)
+        else:
+            self.T.multTranspose(b_form, b_state)
+
+    def restrict_matrix(self, K_form, K_state=None):
+        """:math:`K = T^T K_b T` (reusing ``K_state``'s structure when given)."""
+        if self.T is None:
+            return K_form
+        if K_state is None:
+            return K_form.PtAP(self.T)
+        K_form.PtAP(self.T, result=K_state)
+        return K_state
+
+    def set_affine(self, A: np.ndarray, c=(0.0, 0.0, 0.0)) -> None:
+        """Set the unknowns to the affine map :math:`r = A\\,(x, y, z) + c`.
+
+        For ANCF: :math:`r = A(x, y, 0) + c`, :math:`r_x = A e_1`, :math:`r_y = A e_2`,
+        :math:`r_z = A e_3`; for Lagrange :math:`r_0 = A(x,y,0)+c`, :math:`d = A e_3`.
+        ``A = I`` gives the reference configuration.
+        """
+        A = np.asarray(A, dtype=float)
+        c = np.asarray(c, dtype=float)
+        if self.variant == "ancf":
+            x = self.Q.tabulate_dof_coordinates()
+            n = self.Q.dofmap.index_map.size_local + self.Q.dofmap.index_map.num_ghosts
+            blocks = self.q.x.array.reshape(n, 12)
+            X = np.column_stack([x[:, 0], x[:, 1], np.zeros(len(x))])
+            blocks[:, 0:3] = X @ A.T + c
+            blocks[:, 3:6] = A[:, 0]
+            blocks[:, 6:9] = A[:, 1]
+            blocks[:, 9:12] = A[:, 2]
+        else:
+            self.q.sub(0).interpolate(
+                lambda x: A[:, :2] @ x[:2] + c[:, None])
+            self.q.sub(1).interpolate(
+                lambda x: np.tile(A[:, 2:3], (1, x.shape[1])))
+        self.q.x.scatter_forward()
+        self.prolong()
+
+    def evaluate(self, points: np.ndarray) -> np.ndarray:
+        """Mid-plane position :math:`r_0` at reference points ``(n, 2)``; returns ``(n, 3)``.
+
+        Collective.  Each point is evaluated in one owned cell containing it (the exact
+        element interpolant; for ANCF by tabulating the ACM basis at the pulled-back
+        point) and the result is shared with all processes.  Points outside the mesh raise
+        ValueError.
+        """
+        import dolfinx.geometry as dg
+        from mpi4py import MPI
+
+        msh = self.mesh
+        pts = np.zeros((len(points), 3))
+        pts[:, :2] = np.asarray(points, dtype=float)[:, :2]
+        tree = dg.bb_tree(msh, msh.topology.dim)
+        coll = dg.compute_colliding_cells(msh, dg.compute_collisions_points(tree, pts), pts)
+        n_owned = msh.topology.index_map(msh.topology.dim).size_local
+        values = np.zeros((len(pts), 3))
+        found = np.zeros(len(pts))
+        if self.variant == "lagrange":
+            r0 = self.w.sub(0).collapse()
+        for i in range(len(pts)):
+            cells = [c for c in coll.links(i) if c < n_owned]
+            if not cells:
+                continue
+            c = cells[0]
+            if self.variant == "lagrange":
+                values[i] = r0.eval(pts[i], np.array([c], dtype=np.int32))
+            else:
+                X = msh.geometry.cmap.pull_back(pts[i:i + 1, :2],
+                                                msh.geometry.x[msh.geometry.dofmap[c], :2])
+                phi = self._acm.tabulate(0, X)[0, 0, :, 0]
+                w = self.w.x.array
+                values[i] = [phi @ w[self._acm_dofs[j].cell_dofs(c)] for j in range(3)]
+            found[i] = 1.0
+        found = msh.comm.allreduce(found, op=MPI.SUM)
+        values = msh.comm.allreduce(values, op=MPI.SUM)
+        if (found == 0).any():
+            missing = np.asarray(points)[found == 0]
+            raise ValueError(f"points outside the plate mesh: {missing.tolist()}")
+        return values / found[:, None]
+
+    def dofs(self, field: str, comp: int, dim: int, entities: np.ndarray) -> np.ndarray:
+        """Local indices in Q of component ``comp`` of ``field`` on mesh entities.
+
+        ``field`` is one of "r", "r_x", "r_y", "r_z" (ANCF) or "r", "r_z" (Lagrange, where
+        "r" is :math:`r_0` and "r_z" is :math:`d`).  ANCF gradient fields exist only at
+        vertices; for the Lagrange variant "r_x", "r_y" are not unknowns and are rejected.
+        """
+        import dolfinx.fem as fem
+
+        self.mesh.topology.create_connectivity(dim, self.mesh.topology.dim)
+        if self.variant == "ancf":
+            sub = self.Q.sub(3 * FIELDS[field] + comp)
+        else:
+            if field not in ("r", "r_z"):
+                raise ValueError(f"field '{field}' is not an unknown of the Lagrange variant")
+            sub = self.Q.sub(0 if field == "r" else 1).sub(comp)
+        return np.asarray(fem.locate_dofs_topological(sub, dim, entities), dtype=np.int32)
+
+
+def _bilinear_vertex_jacobians(xc: np.ndarray) -> np.ndarray:
+    """Jacobians :math:`J_k = \\partial x / \\partial \\xi` of the bilinear map at the 4 vertices.
+
+    ``xc``: (4, 2) vertex coordinates in DOLFINx reference order.  Returns (4, 2, 2).
+    """
+    J = np.empty((4, 2, 2))
+    for k, (s, t) in enumerate(_REF_VERTICES):
+        J[k, :, 0] = (xc[1] - xc[0]) * (1 - t) + (xc[3] - xc[2]) * t
+        J[k, :, 1] = (xc[2] - xc[0]) * (1 - s) + (xc[3] - xc[1]) * s
+    return J
+
+
+def _ancf_transfer(mesh, W, Q):
+    """Assemble the sparse map :math:`T: Q \\to W_b` (see the module docstring)."""
+    from petsc4py import PETSc
+
+    imW, imQ = W.dofmap.index_map, Q.dofmap.index_map
+    n_rows, n_cols = imW.size_local, imQ.size_local * 12
+    T = PETSc.Mat().createAIJ(((n_rows, None), (n_cols, None)), nnz=(3, 3), comm=mesh.comm)
+    T.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, False)
+    gW = imW.local_to_global(np.arange(imW.size_local + imW.num_ghosts, dtype=np.int32))
+    gQ = imQ.local_to_global(np.arange(imQ.size_local + imQ.num_ghosts, dtype=np.int32))
+    x = mesh.geometry.x
+    gdof = mesh.geometry.dofmap
+    n_cells = mesh.topology.index_map(2).size_local
+    acm = [W.sub(0).sub(j).dofmap for j in range(3)]
+    dir_ = [W.sub(1).sub(j).dofmap for j in range(3)]
+    for c in range(n_cells):
+        J = _bilinear_vertex_jacobians(x[gdof[c], :2])
+        qb = gQ[Q.dofmap.cell_dofs(c)] * 12  # global block starts of the 4 vertices
+        for j in range(3):
+            rows_r = gW[acm[j].cell_dofs(c)]
+            rows_d = gW[dir_[j].cell_dofs(c)]
+            for k in range(4):
+                col = qb[k]
+                T.setValue(rows_r[3 * k], col + j, 1.0)
+                for a in (1, 2):  # d/dxi, d/deta
+                    T.setValue(rows_r[3 * k + a], col + 3 + j, J[k, 0, a - 1])
+                    T.setValue(rows_r[3 * k + a], col + 6 + j, J[k, 1, a - 1])
+                T.setValue(rows_d[k], col + 9 + j, 1.0)
+    T.assemble()
+    return T
+
+
+def plate_space(mesh, variant: str = "ancf", degree: int = 2) -> PlateSpace:
+    """Create the spaces, unknowns and transfer map of a plate on ``mesh``.
+
+    Args:
+        mesh: DOLFINx mesh of the mid-plane, gdim 2, degree-1 geometry.
+        variant: "ancf" (quadrilaterals only) or "lagrange".
+        degree: Lagrange variant only: order p of :math:`r_0`; :math:`d` has order p - 1
+            (at least 1).
+    """
+    import dolfinx.fem as fem
+
+    cell = mesh.topology.cell_name()
+    if variant == "ancf":
+        if cell != "quadrilateral":
+            raise ValueError("the ANCF plate needs a quadrilateral mesh; use variant 'lagrange'")
+        acm = basix.ufl.blocked_element(basix.ufl._BasixElement(acm_element()), shape=(3,))
+        dg1 = basix.ufl.element("DG", cell, 1, shape=(3,))
+        W = fem.functionspace(mesh, basix.ufl.mixed_element([acm, dg1]))
+        Q = fem.functionspace(mesh, basix.ufl.element("Lagrange", cell, 1, shape=(12,)))
+        T = _ancf_transfer(mesh, W, Q)
+        space = PlateSpace(variant, mesh, W, Q, fem.Function(W), fem.Function(Q), T)
+        space._acm = acm_element()
+        space._acm_dofs = [W.sub(0).sub(j).dofmap for j in range(3)]
+    elif variant == "lagrange":
+        if degree < 2:
+            raise ValueError("the Lagrange plate needs degree >= 2 (d has degree - 1)")
+        e0 = basix.ufl.element("Lagrange", cell, degree, shape=(3,))
+        e1 = basix.ufl.element("Lagrange", cell, degree - 1, shape=(3,))
+        W = fem.functionspace(mesh, basix.ufl.mixed_element([e0, e1]))
+        w = fem.Function(W)
+        space = PlateSpace(variant, mesh, W, W, w, w, None)
+    else:
+        raise ValueError(f"unknown plate variant '{variant}' (expected 'ancf' or 'lagrange')")
+    space.set_affine(np.eye(3))
+    return space

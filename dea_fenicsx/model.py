@@ -1,0 +1,202 @@
+"""The DE plate model: one energy, and its residual and tangent by ``ufl.derivative``.
+
+.. math::  \\Pi(q) = \\int_A \\sum_g w_g \\left[ W_m(F(z_g)) + H_s(\\varphi)\\,
+   \\Omega_e(F(z_g); \\Phi) \\right] dA \\; - \\; s \\int_{\\Gamma_t} t \\cdot r_0\\, ds
+   \\; - \\; s\\, f \\cdot q,
+
+with the thickness rule :math:`(z_g, w_g)` (``kinematics.thickness_rule``), the
+neo-Hookean energy and electrostatic enthalpy (``material``), the electrode indicator
+(``electrode``), edge tractions :math:`t` [N/m] and nodal forces :math:`f` [N] scaled by
+the load factor :math:`s` (dead loads; their potential is measured from the reference
+state, :math:`u_0 = r_0 - X`).  :math:`R_b = \\partial \\Pi/\\partial w` and
+:math:`K_b = \\partial R_b/\\partial w` are UFL derivatives, compiled once (FFCx caches
+them on disk, so a second run of the same model compiles nothing).  Every integral has
+an explicit quadrature degree.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+import ufl
+
+from . import electrode, kinematics, material
+
+
+@dataclass(frozen=True)
+class Material:
+    """Material constants in SI units.
+
+    mu [Pa], bulk [Pa] (Lame lambda for 'logJ', penalty kappa for 'penalty'),
+    eps = eps_r eps_0 [F/m], rho [kg/m^3].
+    """
+
+    mu: float
+    bulk: float
+    law: str = "logJ"
+    eps: float = 0.0
+    rho: float = 0.0
+
+
+@dataclass
+class PlateModel:
+    """Forms and loads of a DE plate on a :class:`kinematics.PlateSpace`.
+
+    Attributes created in ``__post_init__``: ``voltage`` and ``load_factor``
+    (``fem.Constant``, change them between solves), ``phi`` (degree-1 Lagrange level
+    set, ``None`` = electrode everywhere), the compiled forms ``residual_form``,
+    ``tangent_form``, ``energy_forms`` (dict: elastic, electric, external), and the
+    nodal force vector ``point_force`` on Q (scaled by the load factor).
+    """
+
+    space: kinematics.PlateSpace
+    H: float
+    material: Material
+    quadrature_degree: int = 5
+    thickness_points: int = 2
+    electrode: str = "full"  # "full" | "levelset"
+    heaviside_width: float = 1.0
+    heaviside_floor: float = 0.0
+    edge_loads: list = field(default_factory=list)  # [(facet indices, traction (3,) N/m)]
+    point_loads: list = field(default_factory=list)  # [(point (x, y), force (3,) N)]
+
+    def __post_init__(self):
+        import dolfinx.fem as fem
+        import dolfinx.mesh as dmesh
+
+        if self.H <= 0:
+            raise ValueError(f"plate thickness must be positive, got H = {self.H}")
+        msh = self.space.mesh
+        self.voltage = fem.Constant(msh, 0.0)
+        self.load_factor = fem.Constant(msh, 0.0)
+        mat = self.material
+        self._mu = fem.Constant(msh, mat.mu)
+        self._bulk = fem.Constant(msh, mat.bulk)
+        self._eps = fem.Constant(msh, mat.eps)
+        self.V_phi = fem.functionspace(msh, ("Lagrange", 1))
+        self.phi = fem.Function(self.V_phi, name="phi") if self.electrode == "levelset" else None
+        h_e = (1.0 if self.phi is None else
+               electrode.heaviside(self.phi, self.heaviside_width, self.heaviside_floor))
+        self.indicator = h_e
+
+        r0, d = self.space.fields
+        e_nom = self.voltage / self.H
+        W_el, W_es = 0, 0
+        for z, wz in kinematics.thickness_rule(self.H, self.thickness_points):
+            F = kinematics.deformation_gradient(r0, d, z)
+            W_el += wz * material.neo_hookean(F, self._mu, self._bulk, mat.law)
+            W_es += wz * material.electrostatic_enthalpy(F, self._eps, e_nom)
+        md = {"quadrature_degree": self.quadrature_degree}
+        dx = ufl.Measure("dx", domain=msh, metadata=md)
+
+        tdim = msh.topology.dim
+        tags, tractions = [], []
+        for i, (facets, t) in enumerate(self.edge_loads, start=1):
+            tags.append((np.asarray(facets, dtype=np.int32), i))
+            tractions.append(np.asarray(t, dtype=float))
+        ext = 0
+        X = ufl.SpatialCoordinate(msh)
+        u0 = r0 - ufl.as_vector([X[0], X[1], 0.0])  # mid-plane displacement
+        if tags:
+            idx = np.concatenate([f for f, _ in tags])
+            val = np.concatenate([np.full(len(f), i, dtype=np.int32) for f, i in tags])
+            order = np.argsort(idx)
+            mt = dmesh.meshtags(msh, tdim - 1, idx[order], val[order])
+            ds = ufl.Measure("ds", domain=msh, subdomain_data=mt, metadata=md)
+            for (_, i), t in zip(tags, tractions, strict=True):
+                ext += ufl.dot(fem.Constant(msh, t), u0) * ds(i)
+            ext = self.load_factor * ext
+        self._ext_ufl = ext
+
+        Pi = (W_el + h_e * W_es) * dx - ext
+        v = ufl.TestFunction(self.space.W)
+        du = ufl.TrialFunction(self.space.W)
+        R = ufl.derivative(Pi, self.space.w, v)
+        self._Pi_ufl, self._R_ufl = Pi, R
+        self.residual_form = fem.form(R)
+        self.tangent_form = fem.form(ufl.derivative(R, self.space.w, du))
+        self.energy_forms = {"elastic": fem.form(W_el * dx),
+                             "electric": fem.form(h_e * W_es * dx)}
+        if tags:
+            self.energy_forms["external"] = fem.form(-ext)
+        self.electrode_area_form = fem.form(h_e * dx)
+        self.point_force = self._point_force_vector()
+        q_now = self.space.q.x.array.copy()
+        self.space.set_affine(np.eye(3))
+        self._f_dot_q_ref = self.point_force.dot(self.space.q.x.petsc_vec)
+        self.space.q.x.array[:] = q_now
+        self.space.prolong()
+
+    def _point_force_vector(self):
+        """Nodal force vector on Q for the point loads (at mesh vertices)."""
+        im = self.space.Q.dofmap.index_map
+        n_owned = im.size_local * self.space.Q.dofmap.index_map_bs
+        vec = self.space.q.x.petsc_vec.duplicate()
+        vec.set(0.0)
+        arr = vec.getArray()
+        for pt, force in self.point_loads:
+            for comp in range(3):
+                dofs = point_dofs(self.space, pt, "r", comp)
+                if len(dofs) and dofs[0] < n_owned:
+                    arr[dofs[0]] += force[comp]
+        vec.setArray(arr)
+        return vec
+
+    def energies(self) -> dict[str, float]:
+        """Elastic, electric (enthalpy) and external-work parts of :math:`\\Pi` at the current state."""
+        import dolfinx.fem as fem
+
+        comm = self.space.mesh.comm
+        out = {k: comm.allreduce(fem.assemble_scalar(f)) for k, f in self.energy_forms.items()}
+        fq = (self.point_force.dot(self.space.q.x.petsc_vec) - self._f_dot_q_ref) \
+            * self.load_factor.value
+        out["external"] = out.get("external", 0.0) - float(fq)
+        out["total"] = out["elastic"] + out["electric"] + out["external"]
+        return out
+
+    def electrode_area(self) -> float:
+        """:math:`\\int_A H_s(\\varphi)\\, dA` [m^2]."""
+        import dolfinx.fem as fem
+
+        return self.space.mesh.comm.allreduce(fem.assemble_scalar(self.electrode_area_form))
+
+    def set_level_set(self, values_at_vertices) -> None:
+        """Set :math:`\\varphi` from a callable ``f(x, y) -> values`` on the design domain."""
+        if self.phi is None:
+            raise ValueError("this model has a full electrode; no level set to set")
+        self.phi.interpolate(lambda x: values_at_vertices(x[0], x[1]))
+
+
+def point_dofs(space: kinematics.PlateSpace, point, field: str, comp: int,
+               tol: float | None = None) -> np.ndarray:
+    """Local indices in Q of ``field``/``comp`` at the mesh vertex at ``point`` (x, y).
+
+    Empty on processes that do not own/ghost the vertex.  The caller checks (over all
+    processes) that the point is a vertex; :func:`vertex_at` does that.
+    """
+    import dolfinx.mesh as dmesh
+
+    msh = space.mesh
+    h = tol if tol is not None else 1e-8 * _mesh_scale(msh)
+    verts = dmesh.locate_entities(
+        msh, 0, lambda x: np.hypot(x[0] - point[0], x[1] - point[1]) < h)
+    return space.dofs(field, comp, 0, verts)
+
+
+def vertex_at(msh, point) -> bool:
+    """True if ``point`` is a vertex of the mesh (to 1e-8 of the mesh size), on any process."""
+    import dolfinx.mesh as dmesh
+
+    h = 1e-8 * _mesh_scale(msh)
+    verts = dmesh.locate_entities(
+        msh, 0, lambda x: np.hypot(x[0] - point[0], x[1] - point[1]) < h)
+    return msh.comm.allreduce(len(verts)) > 0
+
+
+def _mesh_scale(msh) -> float:
+    x = msh.geometry.x
+    local = np.ptp(x[:, :2], axis=0).max() if len(x) else 0.0
+    from mpi4py import MPI
+    return msh.comm.allreduce(local, op=MPI.MAX)

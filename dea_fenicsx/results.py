@@ -1,0 +1,91 @@
+"""The result exchange format (version 1), written by every solver of this project.
+
+A result is a directory holding
+
+``results.json``
+    ``{"format": "dea-fenicsx-result", "version": 1, "solver": {...}, "scene": {...},
+    "status": "converged" | "electromechanical_instability" | "diverged", "message": str,
+    "probes": {name: {"at": [x, y], "position": [x, y, z], "displacement": [ux, uy, uz]}},
+    "history": {"stage": [...], "s": [...], "voltage": [...], "load_factor": [...],
+    "newton_iterations": [...], "probes": {name: [[ux, uy, uz], ...]}},
+    "energies": {"elastic", "electric", "external", "total"} [J], "electrode_area" [m^2],
+    "stages": [...], "timings": {...} [s]}``.  Lengths in m, voltages in V.  Only
+    ``format``, ``version``, ``status`` and ``probes`` are required; a solver that has
+    no history or energies leaves them out.
+``fields.npz``
+    Nodal fields at the mesh vertices: ``reference_coordinates`` (N, 3) [m] (the
+    reference mid-plane; results are matched by these, never by numbering),
+    ``displacement`` (N, 3) [m] of the mid-plane from the reference, and optionally
+    ``position``, ``r_x``, ``r_y``, ``r_z`` (N, 3), ``indicator`` (N,).
+
+No value may be NaN or infinite: :func:`write` refuses them.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+FORMAT = "dea-fenicsx-result"
+VERSION = 1
+REQUIRED = ("format", "version", "status", "probes")
+
+
+def _finite(obj, where="results") -> None:
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            _finite(v, f"{where}.{k}")
+    elif isinstance(obj, (list, tuple)):
+        for i, v in enumerate(obj):
+            _finite(v, f"{where}[{i}]")
+    elif isinstance(obj, float) and not math.isfinite(obj):
+        raise ValueError(f"{where} is {obj}: refusing to write a non-finite result")
+
+
+def check(result: dict) -> None:
+    """Raise ValueError if ``result`` is not a version-1 result dict."""
+    for key in REQUIRED:
+        if key not in result:
+            raise ValueError(f"result has no '{key}'")
+    if result["format"] != FORMAT:
+        raise ValueError(f"result format is '{result['format']}', expected '{FORMAT}'")
+    if result["version"] != VERSION:
+        raise ValueError(f"result version {result['version']} is not supported (expected {VERSION})")
+    for name, p in result["probes"].items():
+        if len(p.get("displacement", [])) != 3:
+            raise ValueError(f"probe '{name}' needs a 3-vector 'displacement'")
+
+
+def write(directory: Path, result: dict, fields: dict[str, np.ndarray] | None = None) -> None:
+    """Write ``results.json`` (and ``fields.npz``) into an existing directory."""
+    result = {"format": FORMAT, "version": VERSION, **result}
+    check(result)
+    _finite(result)
+    if fields is not None:
+        for k, v in fields.items():
+            if not np.isfinite(v).all():
+                raise ValueError(f"field '{k}' has non-finite values: refusing to write")
+        if "reference_coordinates" not in fields or "displacement" not in fields:
+            raise ValueError("fields need 'reference_coordinates' and 'displacement'")
+        np.savez_compressed(directory / "fields.npz", **fields)
+    (directory / "results.json").write_text(json.dumps(result, indent=1) + "\n")
+
+
+def read(path: str | Path) -> tuple[dict, dict[str, np.ndarray] | None]:
+    """Read a result directory (or its ``results.json``); returns (result, fields or None)."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "results.json"
+    if not path.is_file():
+        raise FileNotFoundError(f"no result at {path}")
+    try:
+        result = json.loads(path.read_text())
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{path}: not valid JSON: {err}") from None
+    check(result)
+    npz = path.parent / "fields.npz"
+    fields = dict(np.load(npz)) if npz.is_file() else None
+    return result, fields

@@ -1,0 +1,455 @@
+"""Scene files: what to analyse, in TOML, every quantity in SI units.
+
+A scene is validated completely before any work starts: an unknown key, a value of the
+wrong type, a negative thickness, a missing mesh file or an electrode outside the design
+domain raises :class:`SceneError` naming the key and what was expected (the CLI turns it
+into exit code 2).  The schema below is the single source of the documentation:
+``dea-fenicsx keys`` prints it, and the README's key table is generated from it.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+EPS0 = 8.8541878128e-12  # vacuum permittivity [F/m]
+
+
+class SceneError(ValueError):
+    """A scene that cannot be run; the message names the key and the expectation."""
+
+
+@dataclass(frozen=True)
+class Key:
+    """One scene key: name, type(s), default (``REQUIRED`` if none), unit and meaning."""
+
+    name: str
+    types: tuple
+    default: Any
+    unit: str
+    doc: str
+    choices: tuple | None = None
+    check: Any = None  # callable(value) -> error text or None
+
+
+REQUIRED = object()
+_num = (int, float)
+
+
+def _positive(v):
+    return None if v > 0 else "a positive number"
+
+
+def _nonneg(v):
+    return None if v >= 0 else "a non-negative number"
+
+
+def _pair(v):
+    ok = isinstance(v, list) and len(v) == 2 and all(isinstance(a, _num) and not isinstance(a, bool)
+                                                    for a in v)
+    return None if ok else "a list of 2 numbers"
+
+
+def _triple(v):
+    ok = isinstance(v, list) and len(v) == 3 and all(isinstance(a, _num) and not isinstance(a, bool)
+                                                    for a in v)
+    return None if ok else "a list of 3 numbers"
+
+
+def _pos_pair(v):
+    return _pair(v) or (None if all(a > 0 for a in v) else "a list of 2 positive numbers")
+
+
+def _int_pair(v):
+    ok = isinstance(v, list) and len(v) == 2 and all(isinstance(a, int) and a > 0 for a in v)
+    return None if ok else "a list of 2 positive integers"
+
+
+SECTIONS: dict[str, list[Key]] = {
+    "scene": [
+        Key("name", (str,), REQUIRED, "-", "Scene name (used in result files)."),
+        Key("description", (str,), "", "-", "Free text."),
+        Key("analysis", (str,), "static", "-", "What to run.", choices=("static",)),
+    ],
+    "geometry": [
+        Key("type", (str,), "rectangle", "-",
+            "Design domain: a generated rectangle or a gmsh mesh file.",
+            choices=("rectangle", "mesh_file")),
+        Key("lower", (list,), [0.0, 0.0], "m", "Rectangle: lower-left corner (x, y).", check=_pair),
+        Key("size", (list,), [1.0, 1.0], "m", "Rectangle: side lengths (Lx, Ly).", check=_pos_pair),
+        Key("mesh", (str,), "structured", "-",
+            "Rectangle: structured grid or unstructured gmsh mesh.", choices=("structured", "gmsh")),
+        Key("divisions", (list,), [10, 10], "-", "Structured: cells along x and y.", check=_int_pair),
+        Key("grading", (list,), [1.0, 1.0], "-",
+            "Structured: exponent g of the node map s -> s^g per direction (1 = uniform).",
+            check=_pos_pair),
+        Key("distortion", _num, 0.0, "-",
+            "Structured: random interior node shift as a fraction of the spacing (< 0.3).",
+            check=lambda v: None if 0 <= v < 0.3 else "a number in [0, 0.3)"),
+        Key("seed", (int,), 0, "-", "Random seed of the distortion and of gmsh."),
+        Key("element_size", _num, 0.1, "m", "gmsh: target element size.", check=_positive),
+        Key("cell_type", (str,), "quadrilateral", "-", "Cell shape.",
+            choices=("quadrilateral", "triangle")),
+        Key("file", (str,), "", "-",
+            "mesh_file: path of a gmsh .msh file, relative to the scene file (or to the "
+            "repository's meshes/ folder)."),
+    ],
+    "plate": [
+        Key("variant", (str,), "ancf", "-",
+            "Kinematics: the 4-node ANCF plate (quadrilaterals) or the Lagrange director plate.",
+            choices=("ancf", "lagrange")),
+        Key("degree", (int,), 2, "-", "Lagrange variant: order of r0 (d has order - 1).",
+            check=lambda v: None if 2 <= v <= 4 else "an integer in [2, 4]"),
+        Key("thickness", _num, REQUIRED, "m",
+            "Thickness H of the reference (unstretched, unless prestretch.mode = 'reference') film.",
+            check=_positive),
+        Key("quadrature_degree", (int,), 5, "-",
+            "In-plane quadrature degree of every form (5 = 3x3 Gauss points on quads).",
+            check=lambda v: None if 1 <= v <= 12 else "an integer in [1, 12]"),
+        Key("thickness_points", (int,), 2, "-", "Gauss points through the thickness.",
+            check=lambda v: None if 1 <= v <= 5 else "an integer in [1, 5]"),
+    ],
+    "material": [
+        Key("law", (str,), "logJ", "-",
+            "Compressibility: 'logJ' (mu/2(I1-3) - mu lnJ + lam/2 ln^2 J) or 'penalty' "
+            "(mu/2(J^-2/3 I1 - 3) + kappa/2 (J-1)^2).", choices=("logJ", "penalty")),
+        Key("shear_modulus", _num, REQUIRED, "Pa", "Shear modulus mu.", check=_positive),
+        Key("bulk_ratio", _num, 1000.0, "-",
+            "lam/mu ('logJ') or kappa/mu ('penalty'); ignored if bulk_modulus is given.",
+            check=_nonneg),
+        Key("bulk_modulus", _num, -1.0, "Pa",
+            "lam ('logJ') or kappa ('penalty') directly; -1 = use bulk_ratio."),
+        Key("relative_permittivity", _num, 1.0, "-", "eps_r (eps = eps_r * 8.854e-12 F/m).",
+            check=_positive),
+        Key("density", _num, 1000.0, "kg/m^3", "Mass density (for dynamics).", check=_positive),
+    ],
+    "prestretch": [
+        Key("stretch", _num, 1.0, "-", "Equibiaxial prestretch lambda_p.", check=_positive),
+        Key("mode", (str,), "none", "-",
+            "'stage': the film is stretched explicitly from its unstretched state (mesh given "
+            "in frame coordinates, reference = mesh / lambda_p); 'reference': the stretched "
+            "film is a stress-free reference (thickness H / lambda_p^2); 'none'.",
+            choices=("none", "stage", "reference")),
+        Key("steps", (int,), 1, "-", "Load steps of the prestretch stage (it is homogeneous).",
+            check=lambda v: None if v >= 1 else "an integer >= 1"),
+    ],
+    "electrode": [
+        Key("type", (str,), "full", "-",
+            "'full' (electrode everywhere), 'shapes' (union/difference of shapes) or "
+            "'expression' (level set phi(x, y) > 0 inside).",
+            choices=("full", "shapes", "expression")),
+        Key("expression", (str,), "", "m", "Level set in x, y [m] (type = 'expression')."),
+        Key("heaviside_width", _num, -1.0, "m",
+            "Half-width Delta of the smoothed Heaviside; -1 = 1.5 x the mean element size."),
+        Key("heaviside_floor", _num, 0.0, "-", "alpha_H: indicator value outside the electrode.",
+            check=lambda v: None if 0 <= v < 1 else "a number in [0, 1)"),
+    ],
+    "voltage": [
+        Key("value", _num, 0.0, "V", "Final voltage Phi across the film (ramped from 0)."),
+        Key("steps", (int,), 10, "-", "Initial number of voltage steps (cut on divergence).",
+            check=lambda v: None if v >= 1 else "an integer >= 1"),
+    ],
+    "loads": [
+        Key("steps", (int,), 10, "-", "Initial number of mechanical load steps.",
+            check=lambda v: None if v >= 1 else "an integer >= 1"),
+    ],
+    "solver": [
+        Key("rtol", _num, 1e-12, "-", "Newton relative residual tolerance.", check=_positive),
+        Key("atol", _num, -1.0, "N", "Newton absolute tolerance; -1 = 1e-13 mu H L."),
+        Key("max_iterations", (int,), 25, "-", "Newton iterations per step.",
+            check=lambda v: None if v >= 1 else "an integer >= 1"),
+        Key("linesearch", (str,), "basic", "-", "SNES line search.",
+            choices=("basic", "bt", "l2", "cp")),
+        Key("max_cuts", (int,), 14, "-", "Consecutive step halvings before the stage stops.",
+            check=lambda v: None if v >= 0 else "an integer >= 0"),
+    ],
+    "output": [
+        Key("fields", (bool,), True, "-", "Write VTX fields (ParaView) and fields.npz."),
+        Key("figures", (list,), ["electrode", "deformed"], "-",
+            "pyvista PNGs to draw: any of 'electrode', 'deformed' ([] = none; pyvista is then "
+            "not imported).",
+            check=lambda v: None if all(f in ("electrode", "deformed") for f in v)
+            else "a list of 'electrode', 'deformed'"),
+        Key("displacement_scale", _num, 1.0, "-", "Magnification of the deformed-shape figure.",
+            check=_positive),
+    ],
+}
+
+ARRAYS: dict[str, list[Key]] = {
+    "bc": [
+        Key("where", (str,), REQUIRED, "-",
+            "'left', 'right', 'bottom', 'top' (edges of the domain's bounding box), "
+            "'boundary' (all four) or 'point' (then 'at').",
+            choices=("left", "right", "bottom", "top", "boundary", "point")),
+        Key("at", (list,), [0.0, 0.0], "m", "Point (x, y) of a point condition (a mesh vertex).",
+            check=_pair),
+        Key("type", (str,), REQUIRED, "-",
+            "'clamped' (all coordinates), 'pinned' (position and tangential gradient), "
+            "'symmetry' (plane normal to x on left/right, to y on bottom/top), or 'fixed' "
+            "(the listed components).", choices=("clamped", "pinned", "symmetry", "fixed")),
+        Key("components", (list,), [], "-",
+            "type = 'fixed': entries like 'r.z', 'r_x.y' (fields r, r_x, r_y, r_z; "
+            "Lagrange: r, r_z)."),
+        Key("displacement", (list,), [0.0, 0.0, 0.0], "m",
+            "Prescribed displacement of r, applied in the load stage.", check=_triple),
+    ],
+    "load": [
+        Key("type", (str,), REQUIRED, "-", "'point' force at a vertex or 'edge' traction.",
+            choices=("point", "edge")),
+        Key("at", (list,), [0.0, 0.0], "m", "Point load: vertex (x, y).", check=_pair),
+        Key("edge", (str,), "right", "-", "Edge load: bounding-box edge.",
+            choices=("left", "right", "bottom", "top")),
+        Key("force", (list,), [0.0, 0.0, 0.0], "N (point) or N/m (edge)",
+            "Force vector (fixed direction), reached at the end of the load stage.", check=_triple),
+    ],
+    "probe": [
+        Key("name", (str,), REQUIRED, "-", "Probe name (e.g. O, A, B)."),
+        Key("at", (list,), REQUIRED, "m",
+            "Point (x, y) in the scene's coordinates (the frame, with prestretch).", check=_pair),
+    ],
+    "shape": [
+        Key("type", (str,), REQUIRED, "-", "Electrode shape.", choices=("circle", "rectangle")),
+        Key("mode", (str,), "add", "-", "'add' (union) or 'remove' (hole), applied in order.",
+            choices=("add", "remove")),
+        Key("center", (list,), [0.0, 0.0], "m", "Circle centre.", check=_pair),
+        Key("radius", _num, 0.0, "m", "Circle radius.", check=_positive),
+        Key("lower", (list,), [0.0, 0.0], "m", "Rectangle lower-left corner.", check=_pair),
+        Key("upper", (list,), [0.0, 0.0], "m", "Rectangle upper-right corner.", check=_pair),
+    ],
+}
+# Where the arrays of tables live: top-level [[bc]], [[load]], [[probe]], [[electrode.shape]].
+_TOP_ARRAYS = ("bc", "load", "probe")
+
+
+def _check_key(where: str, key: Key, value):
+    if isinstance(value, bool) and bool not in key.types:
+        raise SceneError(f"{where}.{key.name}: expected {_type_names(key.types)}, got a boolean")
+    if not isinstance(value, key.types):
+        raise SceneError(f"{where}.{key.name}: expected {_type_names(key.types)}, "
+                         f"got {type(value).__name__} {value!r}")
+    if isinstance(value, float) and not math.isfinite(value):
+        raise SceneError(f"{where}.{key.name}: expected a finite number, got {value}")
+    if key.choices is not None and value not in key.choices:
+        raise SceneError(f"{where}.{key.name}: expected one of {list(key.choices)}, got {value!r}")
+    if key.check is not None:
+        msg = key.check(value)
+        if msg:
+            raise SceneError(f"{where}.{key.name}: expected {msg}, got {value!r}")
+
+
+def _type_names(types) -> str:
+    names = {int: "a number", float: "a number", str: "a string", bool: "true/false",
+             list: "a list"}
+    return " or ".join(sorted({names[t] for t in types}))
+
+
+def _fill(where: str, keys: list[Key], table: dict) -> dict:
+    if not isinstance(table, dict):
+        raise SceneError(f"{where}: expected a table, got {type(table).__name__}")
+    known = {k.name: k for k in keys}
+    for name in table:
+        if name not in known:
+            raise SceneError(f"{where}.{name}: unknown key (known keys: {', '.join(known)})")
+    out = {}
+    for key in keys:
+        if key.name in table:
+            value = table[key.name]
+            _check_key(where, key, value)
+            out[key.name] = float(value) if key.types == _num else value
+        elif key.default is REQUIRED:
+            raise SceneError(f"{where}.{key.name}: missing required key ({key.doc})")
+        else:
+            out[key.name] = copy.deepcopy(key.default)
+    return out
+
+
+@dataclass
+class Scene:
+    """A validated scene: ``data`` holds every section with defaults filled in.
+
+    ``path`` is the scene file (None for scenes given as dicts); ``mesh_path`` the resolved
+    mesh file, if any.
+    """
+
+    data: dict
+    path: Path | None
+    mesh_path: Path | None
+
+    def __getitem__(self, section: str) -> dict:
+        return self.data[section]
+
+    @property
+    def name(self) -> str:
+        return self.data["scene"]["name"]
+
+
+def load(source: str | Path | dict) -> Scene:
+    """Read and validate a scene from a TOML file or a dict (same layout)."""
+    path = None
+    if isinstance(source, dict):
+        raw = copy.deepcopy(source)
+    else:
+        path = Path(source)
+        if not path.is_file():
+            raise SceneError(f"scene file not found: {path}")
+        try:
+            raw = tomllib.loads(path.read_text())
+        except tomllib.TOMLDecodeError as err:
+            raise SceneError(f"{path}: malformed TOML: {err}") from None
+    return validate(raw, path)
+
+
+def validate(raw: dict, path: Path | None = None) -> Scene:
+    """Validate a raw scene dict; returns a :class:`Scene` or raises :class:`SceneError`."""
+    known = set(SECTIONS) | set(_TOP_ARRAYS)
+    for name in raw:
+        if name not in known:
+            raise SceneError(f"{name}: unknown section (known: {', '.join(sorted(known))})")
+    data = {}
+    for section, keys in SECTIONS.items():
+        table = dict(raw.get(section, {}))
+        shapes = table.pop("shape", None) if section == "electrode" else None
+        data[section] = _fill(section, keys, table)
+        if section == "electrode":
+            data[section]["shapes"] = [_fill(f"electrode.shape[{i}]", ARRAYS["shape"], s)
+                                       for i, s in enumerate(shapes or [])]
+    for arr in _TOP_ARRAYS:
+        items = raw.get(arr, [])
+        if not isinstance(items, list):
+            raise SceneError(f"{arr}: expected an array of tables [[{arr}]]")
+        data[arr] = [_fill(f"{arr}[{i}]", ARRAYS[arr], t) for i, t in enumerate(items)]
+    mesh_path = _check_consistency(data, path)
+    return Scene(data, path, mesh_path)
+
+
+def _resolve_mesh(file: str, path: Path | None) -> Path:
+    candidates = []
+    if path is not None:
+        candidates.append(path.parent / file)
+    candidates.append(Path(file))
+    candidates.append(Path(__file__).resolve().parent.parent / "meshes" / Path(file).name)
+    for c in candidates:
+        if c.is_file():
+            return c
+    raise SceneError(f"geometry.file: mesh file not found: {file} "
+                     f"(looked in {', '.join(str(c) for c in candidates)})")
+
+
+def domain_box(data: dict, mesh_path: Path | None) -> tuple[float, float, float, float]:
+    """Bounding box (xmin, ymin, xmax, ymax) of the design domain in scene coordinates."""
+    g = data["geometry"]
+    if g["type"] == "rectangle":
+        (x0, y0), (lx, ly) = g["lower"], g["size"]
+        return x0, y0, x0 + lx, y0 + ly
+    from . import geometry
+    return geometry.read_mesh(mesh_path).bounding_box()
+
+
+def _check_consistency(data: dict, path: Path | None) -> Path | None:
+    g, plate = data["geometry"], data["plate"]
+    mesh_path = None
+    if g["type"] == "mesh_file":
+        if not g["file"]:
+            raise SceneError("geometry.file: required when geometry.type = 'mesh_file'")
+        mesh_path = _resolve_mesh(g["file"], path)
+        from . import geometry
+        try:
+            cell_type = geometry.read_mesh(mesh_path).cell_type
+        except (ValueError, OSError) as err:
+            raise SceneError(f"geometry.file: {err}") from None
+    else:
+        cell_type = g["cell_type"] if g["mesh"] == "structured" or True else None
+        if g["mesh"] == "gmsh" and g["element_size"] > min(g["size"]):
+            raise SceneError("geometry.element_size: expected a size below the domain's sides, "
+                             f"got {g['element_size']}")
+    if plate["variant"] == "ancf" and cell_type != "quadrilateral":
+        raise SceneError("plate.variant: 'ancf' needs quadrilateral cells; use 'lagrange' for "
+                         "triangles")
+    xmin, ymin, xmax, ymax = domain_box(data, mesh_path)
+    tol = 1e-9 * max(xmax - xmin, ymax - ymin)
+
+    def inside(pt, where):
+        if not (xmin - tol <= pt[0] <= xmax + tol and ymin - tol <= pt[1] <= ymax + tol):
+            raise SceneError(f"{where}: point {pt} is outside the design domain "
+                             f"[{xmin}, {xmax}] x [{ymin}, {ymax}]")
+
+    e = data["electrode"]
+    if e["type"] == "shapes":
+        if not e["shapes"]:
+            raise SceneError("electrode.shape: type = 'shapes' needs at least one [[electrode.shape]]")
+        from . import electrode
+        for i, s in enumerate(e["shapes"]):
+            if s["type"] == "rectangle" and not all(a < b for a, b in
+                                                    zip(s["lower"], s["upper"], strict=True)):
+                raise SceneError(f"electrode.shape[{i}]: expected lower < upper, got "
+                                 f"{s['lower']}, {s['upper']}")
+            bx = electrode.shape_bounds(s)
+            if bx[0] < xmin - tol or bx[1] < ymin - tol or bx[2] > xmax + tol or bx[3] > ymax + tol:
+                raise SceneError(f"electrode.shape[{i}]: the {s['type']} {bx} is outside the "
+                                 f"design domain [{xmin}, {xmax}] x [{ymin}, {ymax}]")
+    elif e["type"] == "expression":
+        if not e["expression"]:
+            raise SceneError("electrode.expression: required when electrode.type = 'expression'")
+        import numpy as np
+
+        from . import electrode
+        xs, ys = np.meshgrid(np.linspace(xmin, xmax, 41), np.linspace(ymin, ymax, 41))
+        try:
+            vals = electrode.level_set_from_expression(e["expression"], xs, ys)
+        except (ValueError, ZeroDivisionError, FloatingPointError) as err:
+            raise SceneError(f"electrode.expression: {err}") from None
+        if not np.isfinite(vals).all():
+            raise SceneError("electrode.expression: not finite everywhere on the domain")
+        if (vals <= 0).all():
+            raise SceneError("electrode.expression: the electrode (phi > 0) does not meet the "
+                             "design domain")
+    for i, bc in enumerate(data["bc"]):
+        if bc["where"] == "point":
+            inside(bc["at"], f"bc[{i}].at")
+        if bc["type"] == "fixed":
+            if not bc["components"]:
+                raise SceneError(f"bc[{i}].components: type = 'fixed' needs components")
+            allowed = ("r", "r_x", "r_y", "r_z") if plate["variant"] == "ancf" else ("r", "r_z")
+            for c in bc["components"]:
+                f, _, comp = c.partition(".")
+                if f not in allowed or comp not in ("x", "y", "z"):
+                    raise SceneError(f"bc[{i}].components: expected entries like 'r.z' with "
+                                     f"fields {list(allowed)}, got {c!r}")
+        if bc["type"] == "symmetry" and bc["where"] in ("boundary", "point"):
+            raise SceneError(f"bc[{i}].where: a symmetry condition needs an edge "
+                             "(left, right, bottom, top)")
+    for i, ld in enumerate(data["load"]):
+        if ld["type"] == "point":
+            inside(ld["at"], f"load[{i}].at")
+    names = [p["name"] for p in data["probe"]]
+    if len(set(names)) != len(names):
+        raise SceneError(f"probe.name: duplicate probe names in {names}")
+    for i, p in enumerate(data["probe"]):
+        inside(p["at"], f"probe[{i}].at")
+    if data["prestretch"]["mode"] != "none" and data["prestretch"]["stretch"] == 1.0:
+        raise SceneError("prestretch.stretch: a prestretch mode needs a stretch != 1")
+    if not data["bc"]:
+        raise SceneError("bc: at least one boundary condition is needed to remove rigid motions")
+    return mesh_path
+
+
+def key_table() -> str:
+    """Markdown table of every scene key: section, key, unit, default, meaning."""
+    rows = ["| key | unit | default | meaning |", "|---|---|---|---|"]
+
+    def add(prefix, keys):
+        for k in keys:
+            default = "required" if k.default is REQUIRED else repr(k.default)
+            doc = k.doc + (f" One of {', '.join(map(str, k.choices))}." if k.choices else "")
+            rows.append(f"| `{prefix}.{k.name}` | {k.unit} | `{default}` | {doc} |")
+
+    for section, keys in SECTIONS.items():
+        add(section, keys)
+    add("electrode.shape[]", ARRAYS["shape"])
+    for arr in _TOP_ARRAYS:
+        add(f"{arr}[]", ARRAYS[arr])
+    return "\n".join(rows)

@@ -1,0 +1,334 @@
+"""Static solution: Newton (PETSc SNES + MUMPS) on the global unknowns, with stepping.
+
+:class:`NewtonSolver` solves :math:`R(q) = T^T R_b(Tq) - s f = 0` with Dirichlet
+conditions :math:`q_i = g_i` (rows of the residual replaced by :math:`c (q_i - g_i)`,
+rows and columns of the tangent by :math:`c\\,\\delta_{ij}`, which keeps it symmetric).
+The linear solver is MUMPS :math:`LDL^T` (the tangent of an energy is symmetric);
+its inertia tells whether a converged state is stable.
+
+:func:`run_stage` drives one stage of a load programme (voltage, load factor and
+Dirichlet values interpolated linearly in a pseudo-time :math:`s \\in [0, 1]`), cuts the
+step on divergence, and when it can cut no further it classifies the failure: an
+electromechanical instability (a limit point: the smallest eigenvalue of the tangent at
+the last converged state has collapsed towards zero while the voltage rises) or a plain
+divergence.  It never leaves a NaN in the state: a failed step is rolled back.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .model import PlateModel
+
+STATUS_OK = "converged"
+STATUS_EMI = "electromechanical_instability"
+STATUS_DIVERGED = "diverged"
+
+
+@dataclass
+class NewtonOptions:
+    """Newton settings.  ``atol`` [N] defaults to 1e-13 mu H L (the round-off floor is ~1e-15 mu H L)."""
+
+    rtol: float = 1e-12
+    atol: float | None = None
+    max_it: int = 25
+    linesearch: str = "basic"
+    monitor: Callable[[int, float], None] | None = None
+
+
+class NewtonSolver:
+    """SNES Newton solver for a :class:`PlateModel` with Dirichlet DOFs.
+
+    Args:
+        model: the plate model (its ``space.q`` is the unknown, updated in place).
+        bc_dofs: local indices in Q of the Dirichlet DOFs (owned or ghost).
+        options: :class:`NewtonOptions`.
+        prefix: PETSc options prefix (no spaces).
+    """
+
+    def __init__(self, model: PlateModel, bc_dofs: np.ndarray, options: NewtonOptions | None = None,
+                 prefix: str = "dea_static_"):
+        import dolfinx.fem.petsc as fp
+        from petsc4py import PETSc
+
+        self.model, self.options = model, options or NewtonOptions()
+        space = model.space
+        self.x = space.q.x.petsc_vec
+        im, bs = space.Q.dofmap.index_map, space.Q.dofmap.index_map_bs
+        n_owned = im.size_local * bs
+        bc_dofs = np.unique(np.asarray(bc_dofs, dtype=np.int32))
+        self.bc_local = bc_dofs[bc_dofs < n_owned]
+        glob = im.local_to_global(self.bc_local // bs) * bs + self.bc_local % bs
+        self.bc_global = np.asarray(glob, dtype=np.int32)
+        self.bc_values = self.x.array_r[self.bc_local].copy()
+
+        self.Rb = fp.create_vector(space.W)
+        self.Kb = fp.create_matrix(model.tangent_form)
+        self.R = self.x.duplicate()
+        self.iterations = 0
+        self._assemble_tangent_form()
+        self.K = space.restrict_matrix(self.Kb)
+        diag = self.K.getDiagonal()
+        self.bc_scale = float(diag.norm(PETSc.NormType.INFINITY)) or 1.0
+        diag.destroy()
+        self.K.zeroRowsColumns(self.bc_global, diag=self.bc_scale)
+
+        L = max(np.ptp(space.mesh.geometry.x[:, :2], axis=0).max(), 1e-300)
+        from mpi4py import MPI
+        L = space.mesh.comm.allreduce(L, op=MPI.MAX)
+        atol = self.options.atol
+        if atol is None:
+            atol = 1e-13 * model.material.mu * model.H * L
+        snes = PETSc.SNES().create(space.mesh.comm)
+        snes.setOptionsPrefix(prefix)
+        opts = PETSc.Options()
+        for key, val in {"snes_type": "newtonls", "snes_linesearch_type": self.options.linesearch,
+                         "snes_rtol": self.options.rtol, "snes_atol": atol, "snes_stol": 1e-12,
+                         "snes_max_it": self.options.max_it, "snes_divergence_tolerance": -1,
+                         "ksp_type": "preonly", "pc_type": "cholesky",
+                         "pc_factor_mat_solver_type": "mumps"}.items():
+            opts[prefix + key] = val
+        snes.setFromOptions()
+        for key in list(opts.getAll()):
+            if key.startswith(prefix):
+                opts.delValue(key)
+        snes.setFunction(self._residual, self.R)
+        snes.setJacobian(self._tangent, self.K)
+        if self.options.monitor is not None:
+            snes.setMonitor(lambda _s, it, norm: self.options.monitor(it, norm))
+        self.snes = snes
+
+    # -- SNES callbacks ---------------------------------------------------------------
+    def _sync(self, x) -> None:
+        if x.handle != self.x.handle:
+            x.copy(self.x)
+        self.model.space.q.x.scatter_forward()
+        self.model.space.prolong()
+
+    def _residual(self, _snes, x, F) -> None:
+        import dolfinx.fem.petsc as fp
+        from petsc4py import PETSc
+
+        self._sync(x)
+        with self.Rb.localForm() as loc:
+            loc.set(0.0)
+        fp.assemble_vector(self.Rb, self.model.residual_form)
+        self.Rb.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        self.model.space.restrict_vector(self.Rb, F)
+        F.axpy(-float(self.model.load_factor.value), self.model.point_force)
+        arr = F.array
+        arr[self.bc_local] = self.bc_scale * (x.array_r[self.bc_local] - self.bc_values)
+
+    def _assemble_tangent_form(self) -> None:
+        import dolfinx.fem.petsc as fp
+
+        self.Kb.zeroEntries()
+        fp.assemble_matrix(self.Kb, self.model.tangent_form)
+        self.Kb.assemble()
+
+    def _tangent(self, _snes, x, J, _P) -> None:
+        self._sync(x)
+        self._assemble_tangent_form()
+        self.model.space.restrict_matrix(self.Kb, J)
+        J.zeroRowsColumns(self.bc_global, diag=self.bc_scale)
+
+    # -- public ---------------------------------------------------------------------------
+    def set_bc_values(self, values: np.ndarray) -> None:
+        """Set the Dirichlet targets :math:`g` (same order as the owned ``bc_local``)."""
+        self.bc_values[:] = values
+
+    def residual_norm(self) -> float:
+        """:math:`\\|R(q)\\|_2` at the current state (with the Dirichlet rows)."""
+        self._residual(None, self.x, self.R)
+        return self.R.norm()
+
+    def solve(self) -> tuple[bool, int, int]:
+        """One Newton solve from the current state.  Returns (converged, iterations, reason).
+
+        The Dirichlet values are imposed on the initial guess first, so the Newton
+        corrections at those DOFs vanish.
+        """
+        arr = self.x.array
+        arr[self.bc_local] = self.bc_values
+        self.model.space.q.x.scatter_forward()
+        self.snes.solve(None, self.x)
+        reason = self.snes.getConvergedReason()
+        its = self.snes.getIterationNumber()
+        self.iterations += its
+        finite = bool(np.isfinite(self.x.array_r).all())
+        self._sync(self.x)
+        return reason > 0 and finite, its, reason
+
+    def tangent(self):
+        """Assemble and return the constrained tangent at the current state."""
+        self._tangent(None, self.x, self.K, None)
+        return self.K
+
+    def negative_eigenvalues(self) -> int:
+        """Number of negative eigenvalues of the last factorized tangent (MUMPS inertia)."""
+        pc = self.snes.getKSP().getPC()
+        try:
+            return int(pc.getFactorMatrix().getMumpsInfog(12))
+        except Exception:  # not factorized yet
+            return -1
+
+    def smallest_eigenvalue(self) -> float:
+        """Smallest-magnitude eigenvalue of the constrained tangent at the current state.
+
+        Shift-invert Krylov-Schur (SLEPc) about 0 with a MUMPS factorization.  The
+        Dirichlet rows contribute eigenvalues equal to ``bc_scale`` (the largest diagonal
+        entry), far from the smallest physical ones.
+        """
+        from slepc4py import SLEPc
+
+        K = self.tangent()
+        eps = SLEPc.EPS().create(K.getComm())
+        eps.setOperators(K)
+        eps.setProblemType(SLEPc.EPS.ProblemType.HEP)
+        eps.setDimensions(1)
+        eps.setTarget(0.0)
+        eps.setWhichEigenpairs(SLEPc.EPS.Which.TARGET_MAGNITUDE)
+        st = eps.getST()
+        st.setType(SLEPc.ST.Type.SINVERT)
+        ksp = st.getKSP()
+        ksp.setType("preonly")
+        ksp.getPC().setType("lu")
+        ksp.getPC().setFactorSolverType("mumps")
+        eps.setTolerances(1e-8, 200)
+        eps.solve()
+        value = eps.getEigenvalue(0).real if eps.getConverged() > 0 else math.nan
+        eps.destroy()
+        return float(value)
+
+
+@dataclass
+class Stage:
+    """One stage of a static load programme.
+
+    Between its start (the state it inherits) and its end, the voltage [V], the load
+    factor [-] and the Dirichlet values are interpolated linearly in s.  ``bc_target`` is
+    a full array of Q values (local, with ghosts) of which the Dirichlet entries are used.  ``predictor``,
+    if given, sets an initial guess for each step from (s, space) before Newton (used for
+    the homogeneous prestretch).
+    """
+
+    name: str
+    steps: int
+    voltage: tuple[float, float] = (0.0, 0.0)
+    load_factor: tuple[float, float] = (0.0, 0.0)
+    bc_target: np.ndarray | None = None
+    predictor: Callable | None = None
+    max_cuts: int = 14
+
+
+@dataclass
+class StepRecord:
+    """What is kept per converged step."""
+
+    stage: str
+    s: float
+    voltage: float
+    load_factor: float
+    newton_iterations: int
+    negative_eigenvalues: int
+    probes: dict[str, list[float]] = field(default_factory=dict)
+
+
+@dataclass
+class StageResult:
+    """Outcome of :func:`run_stage`."""
+
+    status: str
+    message: str
+    s_reached: float
+    last_voltage: float
+    steps: list[StepRecord]
+    cuts: int
+    newton_iterations: int
+    seconds: float
+    stiffness_ratio: float | None = None
+
+
+def run_stage(solver: NewtonSolver, stage: Stage, probe: Callable[[], dict] | None = None,
+              log: Callable[[str], None] | None = None, lambda_ref: float | None = None,
+              instability_ratio: float = 0.05) -> StageResult:
+    """Run one stage with adaptive step cutting.
+
+    Steps start at ``1/stage.steps``; a failed step is rolled back and halved, a
+    successful one lets the step grow back (x2, up to the initial size).  After
+    ``stage.max_cuts`` consecutive cuts the stage stops.  If the voltage was rising, the
+    smallest eigenvalue of the tangent at the last converged state is compared with
+    ``lambda_ref`` (the same quantity in the stage's start state, computed here if not
+    given): a ratio below ``instability_ratio`` is reported as an electromechanical
+    instability (a limit point), anything else as a divergence.
+    """
+    model, t0 = solver.model, time.perf_counter()
+    log = log or (lambda _msg: None)
+    bc_start = solver.bc_values.copy()
+    bc_end = (bc_start if stage.bc_target is None
+              else np.asarray(stage.bc_target, float)[solver.bc_local])
+    v0, v1 = stage.voltage
+    l0, l1 = stage.load_factor
+    rising = v1 > v0
+    if rising and lambda_ref is None:
+        model.voltage.value, model.load_factor.value = v0, l0
+        lambda_ref = solver.smallest_eigenvalue()
+
+    def apply(s: float) -> None:
+        model.voltage.value = v0 + s * (v1 - v0)
+        model.load_factor.value = l0 + s * (l1 - l0)
+        solver.set_bc_values(bc_start + s * (bc_end - bc_start))
+
+    ds_max = 1.0 / max(stage.steps, 1)
+    ds, s, cuts, consecutive, steps, its_total = ds_max, 0.0, 0, 0, [], 0
+    q_saved = solver.x.copy()
+    status, message, ratio = STATUS_OK, "", None
+    while s < 1.0 - 1e-14:
+        s_try = min(1.0, s + ds)
+        apply(s_try)
+        if stage.predictor is not None:
+            stage.predictor(s_try, model.space)
+        ok, its, reason = solver.solve()
+        its_total += its
+        if ok:
+            s, consecutive = s_try, 0
+            q_saved = solver.x.copy()
+            rec = StepRecord(stage.name, s, float(model.voltage.value),
+                             float(model.load_factor.value), its, solver.negative_eigenvalues(),
+                             probe() if probe else {})
+            steps.append(rec)
+            log(f"[{stage.name}] s = {s:.6f}  voltage = {rec.voltage:.6g} V  "
+                f"Newton its = {its}" + ("  (unstable: negative tangent eigenvalue)"
+                                          if rec.negative_eigenvalues > 0 else ""))
+            ds = min(ds_max, 2 * ds)
+            continue
+        q_saved.copy(solver.x)
+        apply(s)
+        solver._sync(solver.x)
+        cuts, consecutive = cuts + 1, consecutive + 1
+        log(f"[{stage.name}] step to s = {s_try:.6f} failed (SNES reason {reason}); cutting")
+        ds /= 2
+        if consecutive > stage.max_cuts:
+            v_last = v0 + s * (v1 - v0)
+            if rising:
+                lam = solver.smallest_eigenvalue()
+                ratio = lam / lambda_ref if lambda_ref else math.nan
+                if np.isfinite(ratio) and abs(ratio) < instability_ratio:
+                    status = STATUS_EMI
+                    message = (f"electromechanical instability (limit point) above "
+                               f"{v_last:.6g} V: the smallest tangent eigenvalue fell to "
+                               f"{ratio:.2e} of its initial value")
+            if status == STATUS_OK:
+                status = STATUS_DIVERGED
+                message = (f"Newton failed to converge beyond s = {s:.6g} "
+                           f"(voltage {v_last:.6g} V) after {consecutive} step cuts")
+            log(f"[{stage.name}] {message}")
+            break
+    q_saved.destroy()
+    return StageResult(status, message or "converged", s, float(model.voltage.value), steps,
+                       cuts, its_total, time.perf_counter() - t0, ratio)
