@@ -2,7 +2,8 @@
 
 Exit codes: 0 done; 2 bad input (nothing written); 3 the solver stopped early
 (electromechanical instability or divergence; the results up to the last converged step
-are written, with that status); 1 an unexpected error.
+are written, with that status); 4 ``crosscheck`` found differences above tolerance;
+1 an unexpected error.
 """
 
 from __future__ import annotations
@@ -43,6 +44,10 @@ def _run(args) -> int:
                   if args.verbose else None)
     if args.no_figures:
         scene.data["output"]["figures"] = []
+    if args.solver == "reference":
+        from . import reference_run
+
+        return reference_run.main(scene, out, log)
 
     import dolfinx_solver  # noqa: F401  (must precede dolfinx)
 
@@ -172,6 +177,12 @@ def _check(args) -> int:
     return EXIT_OK
 
 
+def _crosscheck(args) -> int:
+    from . import crosscheck
+
+    return crosscheck.main(args)
+
+
 def _keys(_args) -> int:
     from . import scene as scene_mod
 
@@ -195,7 +206,21 @@ def main(argv=None) -> int:
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.add_argument("--verbose", action="store_true", help="progress and Newton iterations")
     p.add_argument("--no-figures", action="store_true", help="skip the figures (no pyvista)")
+    p.add_argument("--solver", choices=("fenicsx", "reference"), default="fenicsx",
+                   help="fenicsx (default) or the independent NumPy reference solver "
+                   "(static ANCF scenes; writes the same result format)")
     p.set_defaults(func=_run)
+    p = sub.add_parser("crosscheck", help="compare two results (exchange format)",
+                       description="Compare two result directories: probe values and "
+                       "histories, nodal fields matched by reference coordinates, energies. "
+                       "Prints a table of absolute and relative differences; exit 0 if all "
+                       "are within tolerance, 4 if any exceeds it, 2 if a result is unreadable.")
+    p.add_argument("a", help="first result directory (or results.json)")
+    p.add_argument("b", help="second result directory (or results.json)")
+    p.add_argument("--rtol", type=float, default=1e-8, help="relative tolerance (default 1e-8)")
+    p.add_argument("--atol", type=float, default=1e-12,
+                   help="absolute tolerance in SI units (default 1e-12)")
+    p.set_defaults(func=_crosscheck)
     p = sub.add_parser("check", help="validate a scene without running it",
                        description="Validate a scene; exit 2 with a message naming the key if "
                        "it is not valid.")
