@@ -203,8 +203,8 @@ class PlateSpace:
             if self.variant == "lagrange":
                 values[i] = r0.eval(pts[i], np.array([c], dtype=np.int32))
             else:
-                X = msh.geometry.cmap.pull_back(pts[i:i + 1, :2],
-                                                msh.geometry.x[msh.geometry.dofmap[c], :2])
+                X = msh.geometry.cmaps[0].pull_back(pts[i:i + 1, :2],
+                                                msh.geometry.x[msh.geometry.dofmaps[0][c], :2])
                 phi = self._acm.tabulate(0, X)[0, 0, :, 0]
                 w = self.w.x.array
                 values[i] = [phi @ w[self._acm_dofs[j].cell_dofs(c)] for j in range(3)]
@@ -258,7 +258,7 @@ def _ancf_transfer(mesh, W, Q):
     gW = imW.local_to_global(np.arange(imW.size_local + imW.num_ghosts, dtype=np.int32))
     gQ = imQ.local_to_global(np.arange(imQ.size_local + imQ.num_ghosts, dtype=np.int32))
     x = mesh.geometry.x
-    gdof = mesh.geometry.dofmap
+    gdof = mesh.geometry.dofmaps[0]
     n_cells = mesh.topology.index_map(2).size_local
     acm = [W.sub(0).sub(j).dofmap for j in range(3)]
     dir_ = [W.sub(1).sub(j).dofmap for j in range(3)]

@@ -9,14 +9,12 @@ its inertia tells whether a converged state is stable.
 :func:`run_stage` drives one stage of a load programme (voltage, load factor and
 Dirichlet values interpolated linearly in a pseudo-time :math:`s \\in [0, 1]`), cuts the
 step on divergence, and when it can cut no further it classifies the failure: an
-electromechanical instability (a limit point: the smallest eigenvalue of the tangent at
-the last converged state has collapsed towards zero while the voltage rises) or a plain
-divergence.  It never leaves a NaN in the state: a failed step is rolled back.
+electromechanical instability (a limit point: the current stiffness parameter has
+collapsed towards zero while the voltage rises) or a plain divergence.  It never leaves a NaN in the state: a failed step is rolled back.
 """
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -89,7 +87,7 @@ class NewtonSolver:
         opts = PETSc.Options()
         for key, val in {"snes_type": "newtonls", "snes_linesearch_type": self.options.linesearch,
                          "snes_rtol": self.options.rtol, "snes_atol": atol, "snes_stol": 1e-12,
-                         "snes_max_it": self.options.max_it, "snes_divergence_tolerance": -1,
+                         "snes_max_it": self.options.max_it, "snes_divergence_tolerance": 1e30,
                          "ksp_type": "preonly", "pc_type": "cholesky",
                          "pc_factor_mat_solver_type": "mumps"}.items():
             opts[prefix + key] = val
@@ -141,6 +139,11 @@ class NewtonSolver:
     def set_bc_values(self, values: np.ndarray) -> None:
         """Set the Dirichlet targets :math:`g` (same order as the owned ``bc_local``)."""
         self.bc_values[:] = values
+
+    def residual(self):
+        """A new vector holding :math:`R(q)` at the current state (with the Dirichlet rows)."""
+        self._residual(None, self.x, self.R)
+        return self.R.copy()
 
     def residual_norm(self) -> float:
         """:math:`\\|R(q)\\|_2` at the current state (with the Dirichlet rows)."""
@@ -201,7 +204,7 @@ class NewtonSolver:
         ksp.getPC().setFactorSolverType("mumps")
         eps.setTolerances(1e-8, 200)
         eps.solve()
-        value = eps.getEigenvalue(0).real if eps.getConverged() > 0 else math.nan
+        value = eps.getEigenvalue(0).real if eps.getConverged() > 0 else float("nan")
         eps.destroy()
         return float(value)
 
@@ -255,17 +258,21 @@ class StageResult:
 
 
 def run_stage(solver: NewtonSolver, stage: Stage, probe: Callable[[], dict] | None = None,
-              log: Callable[[str], None] | None = None, lambda_ref: float | None = None,
+              log: Callable[[str], None] | None = None,
               instability_ratio: float = 0.05) -> StageResult:
     """Run one stage with adaptive step cutting.
 
     Steps start at ``1/stage.steps``; a failed step is rolled back and halved, a
-    successful one lets the step grow back (x2, up to the initial size).  After
-    ``stage.max_cuts`` consecutive cuts the stage stops.  If the voltage was rising, the
-    smallest eigenvalue of the tangent at the last converged state is compared with
-    ``lambda_ref`` (the same quantity in the stage's start state, computed here if not
-    given): a ratio below ``instability_ratio`` is reported as an electromechanical
-    instability (a limit point), anything else as a divergence.
+    successful one lets the step grow back (x2, up to the initial size).  When the step
+    falls below ``2**-stage.max_cuts`` of the initial one the stage stops (so it always
+    ends: every accepted step advances s by at least that much).
+
+    A stopped voltage stage is classified with Bergan's current stiffness parameter for
+    the electrostatic load, which is linear in :math:`\\Phi^2`:
+    :math:`S_k = (\\Delta\\Phi^2_k / \\|\\Delta q_k\\|) / (\\Delta\\Phi^2_1 / \\|\\Delta q_1\\|)`.
+    :math:`S \\to 0` at a limit point (the response per load increment blows up along
+    the critical mode), so :math:`S_{last} <` ``instability_ratio`` is reported as an
+    electromechanical instability (pull-in); anything else as a divergence.
     """
     model, t0 = solver.model, time.perf_counter()
     log = log or (lambda _msg: None)
@@ -274,10 +281,6 @@ def run_stage(solver: NewtonSolver, stage: Stage, probe: Callable[[], dict] | No
               else np.asarray(stage.bc_target, float)[solver.bc_local])
     v0, v1 = stage.voltage
     l0, l1 = stage.load_factor
-    rising = v1 > v0
-    if rising and lambda_ref is None:
-        model.voltage.value, model.load_factor.value = v0, l0
-        lambda_ref = solver.smallest_eigenvalue()
 
     def apply(s: float) -> None:
         model.voltage.value = v0 + s * (v1 - v0)
@@ -285,21 +288,33 @@ def run_stage(solver: NewtonSolver, stage: Stage, probe: Callable[[], dict] | No
         solver.set_bc_values(bc_start + s * (bc_end - bc_start))
 
     ds_max = 1.0 / max(stage.steps, 1)
-    ds, s, cuts, consecutive, steps, its_total = ds_max, 0.0, 0, 0, [], 0
+    ds_min = ds_max / 2.0**stage.max_cuts
+    ds, s, cuts, steps, its_total = ds_max, 0.0, 0, [], 0
+    inertia, stiffness = 0, []
     q_saved = solver.x.copy()
+    dq = solver.x.copy()
     status, message, ratio = STATUS_OK, "", None
     while s < 1.0 - 1e-14:
         s_try = min(1.0, s + ds)
+        v_prev = float(model.voltage.value)
         apply(s_try)
         if stage.predictor is not None:
             stage.predictor(s_try, model.space)
         ok, its, reason = solver.solve()
         its_total += its
         if ok:
-            s, consecutive = s_try, 0
-            q_saved = solver.x.copy()
+            s = s_try
+            solver.x.copy(dq)
+            dq.axpy(-1.0, q_saved)
+            dv2 = float(model.voltage.value) ** 2 - v_prev**2
+            norm = dq.norm()
+            if dv2 > 0 and norm > 0:
+                stiffness.append(dv2 / norm)
+            solver.x.copy(q_saved)
+            if its > 0:  # else the last factorization belongs to an earlier (failed) attempt
+                inertia = solver.negative_eigenvalues()
             rec = StepRecord(stage.name, s, float(model.voltage.value),
-                             float(model.load_factor.value), its, solver.negative_eigenvalues(),
+                             float(model.load_factor.value), its, inertia,
                              probe() if probe else {})
             steps.append(rec)
             log(f"[{stage.name}] s = {s:.6f}  voltage = {rec.voltage:.6g} V  "
@@ -310,25 +325,25 @@ def run_stage(solver: NewtonSolver, stage: Stage, probe: Callable[[], dict] | No
         q_saved.copy(solver.x)
         apply(s)
         solver._sync(solver.x)
-        cuts, consecutive = cuts + 1, consecutive + 1
+        cuts += 1
         log(f"[{stage.name}] step to s = {s_try:.6f} failed (SNES reason {reason}); cutting")
         ds /= 2
-        if consecutive > stage.max_cuts:
+        if ds < ds_min:
             v_last = v0 + s * (v1 - v0)
-            if rising:
-                lam = solver.smallest_eigenvalue()
-                ratio = lam / lambda_ref if lambda_ref else math.nan
-                if np.isfinite(ratio) and abs(ratio) < instability_ratio:
+            if v1 > v0 and len(stiffness) >= 2:
+                ratio = stiffness[-1] / stiffness[0]
+                if ratio < instability_ratio:
                     status = STATUS_EMI
                     message = (f"electromechanical instability (limit point) above "
-                               f"{v_last:.6g} V: the smallest tangent eigenvalue fell to "
-                               f"{ratio:.2e} of its initial value")
+                               f"{v_last:.6g} V: the current stiffness parameter fell to "
+                               f"{ratio:.2e}")
             if status == STATUS_OK:
                 status = STATUS_DIVERGED
                 message = (f"Newton failed to converge beyond s = {s:.6g} "
-                           f"(voltage {v_last:.6g} V) after {consecutive} step cuts")
+                           f"(voltage {v_last:.6g} V) with steps down to {ds_min:.2e}")
             log(f"[{stage.name}] {message}")
             break
     q_saved.destroy()
+    dq.destroy()
     return StageResult(status, message or "converged", s, float(model.voltage.value), steps,
                        cuts, its_total, time.perf_counter() - t0, ratio)

@@ -1,0 +1,686 @@
+"""Plate mid-plane meshes as plain numpy arrays, and their conversion to DOLFINx.
+
+A :class:`PlateMesh` is the reference (undeformed) mid-plane of a thin plate:
+2D node coordinates plus quadrilateral or triangular cells whose vertices are
+listed counter-clockwise.  Everything here works without DOLFINx; gmsh is
+imported only inside the functions that need it and DOLFINx only inside
+:func:`to_dolfinx`.
+
+Generators:
+
+* :func:`rectangle` -- structured grid, optionally graded and/or randomly
+  distorted (seeded), quads or triangles.
+* :func:`gmsh_rectangle` -- unstructured gmsh mesh with embedded probe points.
+
+I/O: :func:`read_mesh` / :func:`write_mesh` (gmsh ``.msh``), and
+:func:`to_dolfinx` builds a ``dolfinx.mesh.Mesh`` (gdim 2, P1 geometry).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+CELL_TYPES: dict[str, int] = {"quadrilateral": 4, "triangle": 3}
+"""Supported cell types and their number of vertices."""
+
+_GMSH_ELEMENT_TYPE: dict[str, int] = {"triangle": 2, "quadrilateral": 3}
+"""gmsh element type codes of the linear 3-node triangle and 4-node quad."""
+
+_DOLFINX_QUAD_ORDER = np.array([0, 1, 3, 2])
+"""Maps a CCW quad [a, b, c, d] to DOLFINx's tensor-product order [a, b, d, c]."""
+
+_MAX_DISTORTION = 0.5
+"""Exclusive upper bound of :func:`rectangle`'s ``distortion`` argument."""
+
+_PLANARITY_RTOL = 1e-9
+"""Relative (to the in-plane extent) spread of z allowed by :func:`read_mesh`."""
+
+
+# --------------------------------------------------------------------------
+# Cell geometry helpers (pure numpy)
+# --------------------------------------------------------------------------
+
+
+def signed_cell_areas(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """Signed polygon areas of the cells (shoelace formula).
+
+    Args:
+        points: ``(N, 2)`` node coordinates.
+        cells: ``(M, k)`` vertex indices of polygons, ``k >= 3``.
+
+    Returns:
+        ``(M,)`` areas, positive for counter-clockwise vertex order.
+    """
+    p = np.asarray(points, dtype=np.float64)[np.asarray(cells)]
+    q = np.roll(p, -1, axis=1)
+    return 0.5 * np.sum(p[..., 0] * q[..., 1] - q[..., 0] * p[..., 1], axis=1)
+
+
+def corner_cross_products(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """z-component of ``e_in x e_out`` at every cell corner.
+
+    Args:
+        points: ``(N, 2)`` node coordinates.
+        cells: ``(M, k)`` vertex indices of polygons.
+
+    Returns:
+        ``(M, k)`` cross products; all strictly positive iff every cell is a
+        strictly convex polygon listed counter-clockwise.
+    """
+    p = np.asarray(points, dtype=np.float64)[np.asarray(cells)]
+    e_out = np.roll(p, -1, axis=1) - p
+    e_in = p - np.roll(p, 1, axis=1)
+    return e_in[..., 0] * e_out[..., 1] - e_in[..., 1] * e_out[..., 0]
+
+
+def cells_are_convex_ccw(points: np.ndarray, cells: np.ndarray) -> bool:
+    """Whether every cell is strictly convex with counter-clockwise vertices.
+
+    Args:
+        points: ``(N, 2)`` node coordinates.
+        cells: ``(M, k)`` vertex indices of polygons.
+
+    Returns:
+        True iff all corner cross products are positive.
+    """
+    return bool(np.all(corner_cross_products(points, cells) > 0.0))
+
+
+def orient_ccw(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """Reverse the vertex order of clockwise cells.
+
+    Args:
+        points: ``(N, 2)`` node coordinates.
+        cells: ``(M, k)`` vertex indices of simple polygons.
+
+    Returns:
+        A new ``(M, k)`` int64 array in which every cell has positive signed
+        area; the first vertex of each cell is kept.
+    """
+    out = np.array(cells, dtype=np.int64, copy=True)
+    cw = signed_cell_areas(points, out) < 0.0
+    out[cw, 1:] = out[cw, :0:-1]
+    return out
+
+
+def unique_edges(cells: np.ndarray) -> np.ndarray:
+    """Unique undirected edges of a polygon mesh.
+
+    Args:
+        cells: ``(M, k)`` vertex indices, vertices in cyclic order.
+
+    Returns:
+        ``(E, 2)`` int64 array of vertex pairs ``(i, j)`` with ``i < j``.
+    """
+    c = np.asarray(cells, dtype=np.int64)
+    e = np.stack([c, np.roll(c, -1, axis=1)], axis=-1).reshape(-1, 2)
+    return np.unique(np.sort(e, axis=1), axis=0)
+
+
+# --------------------------------------------------------------------------
+# PlateMesh
+# --------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PlateMesh:
+    """Reference mid-plane mesh of a plate.
+
+    Attributes:
+        points: ``(N, 2)`` float64 reference mid-plane coordinates [m].
+        cells: ``(M, 4)`` int64 quads or ``(M, 3)`` int64 triangles, vertex
+            indices into ``points`` in counter-clockwise order.
+        cell_type: ``"quadrilateral"`` or ``"triangle"``.
+
+    The constructor converts the arrays to float64 / int64 (read-only copies)
+    and raises ``ValueError`` on wrong shapes, an unknown cell type, a cell
+    width that does not match the cell type, indices out of range, or
+    non-finite coordinates.  Orientation is not checked here (see
+    :func:`cells_are_convex_ccw`).
+    """
+
+    points: np.ndarray
+    cells: np.ndarray
+    cell_type: str
+
+    def __post_init__(self) -> None:
+        if self.cell_type not in CELL_TYPES:
+            raise ValueError(
+                f"cell_type must be one of {sorted(CELL_TYPES)}, got {self.cell_type!r}"
+            )
+        points = np.array(self.points, dtype=np.float64, copy=True)
+        cells = np.array(self.cells, dtype=np.int64, copy=True)
+        nv = CELL_TYPES[self.cell_type]
+        if points.ndim != 2 or points.shape[1] != 2:
+            raise ValueError(f"points must have shape (N, 2), got {points.shape}")
+        if cells.ndim != 2 or cells.shape[1] != nv:
+            raise ValueError(
+                f"{self.cell_type} cells must have shape (M, {nv}), got {cells.shape}"
+            )
+        if not np.all(np.isfinite(points)):
+            raise ValueError("points contain non-finite coordinates")
+        if cells.size and (cells.min() < 0 or cells.max() >= len(points)):
+            raise ValueError(f"cell vertex indices must lie in [0, {len(points)})")
+        points.setflags(write=False)
+        cells.setflags(write=False)
+        object.__setattr__(self, "points", points)
+        object.__setattr__(self, "cells", cells)
+
+    @property
+    def num_points(self) -> int:
+        """Number of nodes ``N``."""
+        return int(self.points.shape[0])
+
+    @property
+    def num_cells(self) -> int:
+        """Number of cells ``M``."""
+        return int(self.cells.shape[0])
+
+    def bounding_box(self) -> tuple[float, float, float, float]:
+        """Axis-aligned bounding box of the nodes.
+
+        Returns:
+            ``(xmin, ymin, xmax, ymax)``.
+
+        Raises:
+            ValueError: If the mesh has no points.
+        """
+        if self.num_points == 0:
+            raise ValueError("empty mesh has no bounding box")
+        lo = self.points.min(axis=0)
+        hi = self.points.max(axis=0)
+        return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
+
+    def cell_areas(self) -> np.ndarray:
+        """Signed cell areas, ``(M,)``; positive for CCW cells."""
+        return signed_cell_areas(self.points, self.cells)
+
+    def area(self) -> float:
+        """Total (signed) area of the mesh."""
+        return float(np.sum(self.cell_areas()))
+
+    def edges(self) -> np.ndarray:
+        """Unique undirected edges, ``(E, 2)`` with ``i < j``."""
+        return unique_edges(self.cells)
+
+    def min_edge_length(self) -> float:
+        """Length of the shortest cell edge.
+
+        Raises:
+            ValueError: If the mesh has no cells.
+        """
+        if self.num_cells == 0:
+            raise ValueError("empty mesh has no edges")
+        e = self.edges()
+        return float(np.min(np.linalg.norm(self.points[e[:, 1]] - self.points[e[:, 0]], axis=1)))
+
+    def nearest_node(self, x: float, y: float) -> tuple[int, float]:
+        """Node closest to a point (ties resolved to the lowest index).
+
+        Args:
+            x: x coordinate [m].
+            y: y coordinate [m].
+
+        Returns:
+            ``(index, distance)`` of the nearest node.
+
+        Raises:
+            ValueError: If the mesh has no points.
+        """
+        if self.num_points == 0:
+            raise ValueError("empty mesh has no nodes")
+        d = np.hypot(self.points[:, 0] - x, self.points[:, 1] - y)
+        i = int(np.argmin(d))
+        return i, float(d[i])
+
+    def is_convex_ccw(self) -> bool:
+        """Whether every cell is strictly convex and counter-clockwise."""
+        return cells_are_convex_ccw(self.points, self.cells)
+
+
+# --------------------------------------------------------------------------
+# Structured rectangles
+# --------------------------------------------------------------------------
+
+
+def _graded_coordinates(start: float, length: float, n: int, grading: float) -> np.ndarray:
+    """``n + 1`` node coordinates ``start + length * s**grading``, ``s = i / n``."""
+    s = np.linspace(0.0, 1.0, n + 1)
+    return start + length * s**grading
+
+
+def _grid_quads(nx: int, ny: int) -> np.ndarray:
+    """CCW quads of an ``(nx+1) x (ny+1)`` node grid numbered ``i + j*(nx+1)``."""
+    i, j = np.meshgrid(np.arange(nx), np.arange(ny), indexing="xy")
+    a = (i + j * (nx + 1)).ravel()
+    return np.stack([a, a + 1, a + nx + 2, a + nx + 1], axis=1).astype(np.int64)
+
+
+def _split_quads(quads: np.ndarray, nx: int) -> np.ndarray:
+    """Split grid quads into two CCW triangles each, alternating the diagonal.
+
+    Quad ``[a, b, c, d]`` in grid cell ``(i, j)`` becomes ``[a, b, c], [a, c, d]``
+    when ``i + j`` is even and ``[a, b, d], [b, c, d]`` otherwise.
+    """
+    k = np.arange(len(quads))
+    even = ((k % nx + k // nx) % 2) == 0
+    a, b, c, d = quads.T
+    t1 = np.where(even[:, None], np.stack([a, b, c], 1), np.stack([a, b, d], 1))
+    t2 = np.where(even[:, None], np.stack([a, c, d], 1), np.stack([b, c, d], 1))
+    return np.stack([t1, t2], axis=1).reshape(-1, 3)
+
+
+def _local_spacing(coords: np.ndarray) -> np.ndarray:
+    """Per node, the smaller of its two adjacent 1D spacings (one at the ends)."""
+    gaps = np.diff(coords)
+    left = np.concatenate([[np.inf], gaps])
+    right = np.concatenate([gaps, [np.inf]])
+    return np.minimum(left, right)
+
+
+def _distort_interior(
+    xs: np.ndarray, ys: np.ndarray, distortion: float, seed: int
+) -> np.ndarray:
+    """Tensor grid nodes with interior nodes moved by seeded random vectors.
+
+    Each interior node moves by a vector of uniformly random direction and
+    length ``<= distortion * h``, where ``h`` is the smallest spacing of the
+    grid lines through the node.  Boundary nodes are not moved.
+
+    Returns:
+        ``(len(xs) * len(ys), 2)`` coordinates numbered ``i + j * len(xs)``.
+    """
+    gx, gy = np.meshgrid(xs, ys, indexing="xy")
+    hx, hy = np.meshgrid(_local_spacing(xs), _local_spacing(ys), indexing="xy")
+    h = np.minimum(hx, hy)
+    interior = np.zeros_like(gx, dtype=bool)
+    interior[1:-1, 1:-1] = True
+    rng = np.random.default_rng(seed)
+    radius = distortion * h * rng.uniform(0.0, 1.0, size=gx.shape)
+    angle = rng.uniform(0.0, 2.0 * np.pi, size=gx.shape)
+    radius = np.where(interior, radius, 0.0)
+    px = gx + radius * np.cos(angle)
+    py = gy + radius * np.sin(angle)
+    return np.stack([px.ravel(), py.ravel()], axis=1)
+
+
+def _check_rectangle_args(
+    lx: float, ly: float, nx: int, ny: int, cell_type: str,
+    grading: tuple[float, float], distortion: float,
+) -> None:
+    """Validate :func:`rectangle` arguments (raises ``ValueError``)."""
+    if not (lx > 0 and ly > 0):
+        raise ValueError(f"lx and ly must be positive, got {lx}, {ly}")
+    if int(nx) != nx or int(ny) != ny or nx < 1 or ny < 1:
+        raise ValueError(f"nx and ny must be integers >= 1, got {nx}, {ny}")
+    if cell_type not in CELL_TYPES:
+        raise ValueError(f"cell_type must be one of {sorted(CELL_TYPES)}, got {cell_type!r}")
+    if len(grading) != 2 or not all(g > 0 and np.isfinite(g) for g in grading):
+        raise ValueError(f"grading must be two positive numbers, got {grading}")
+    if not 0.0 <= distortion < _MAX_DISTORTION:
+        raise ValueError(f"distortion must lie in [0, {_MAX_DISTORTION}), got {distortion}")
+
+
+def rectangle(
+    x0: float,
+    y0: float,
+    lx: float,
+    ly: float,
+    nx: int,
+    ny: int,
+    *,
+    cell_type: str = "quadrilateral",
+    grading: tuple[float, float] = (1.0, 1.0),
+    distortion: float = 0.0,
+    seed: int = 0,
+) -> PlateMesh:
+    """Structured mesh of the rectangle ``[x0, x0+lx] x [y0, y0+ly]``.
+
+    Nodes are numbered ``i + j * (nx + 1)`` (``i`` along x).  Grid line ``i``
+    lies at ``x0 + lx * (i / nx)**grading[0]`` (likewise in y), so
+    ``grading = (1, 1)`` is uniform and ``g > 1`` clusters nodes near ``x0``.
+
+    Args:
+        x0: Lower-left corner x [m].
+        y0: Lower-left corner y [m].
+        lx: Side length in x [m], > 0.
+        ly: Side length in y [m], > 0.
+        nx: Number of cells in x, >= 1.
+        ny: Number of cells in y, >= 1.
+        cell_type: ``"quadrilateral"`` (``nx*ny`` CCW quads) or
+            ``"triangle"`` (each quad split into two CCW triangles with
+            alternating diagonals).
+        grading: Per-direction exponents ``(gx, gy)``, each > 0.
+        distortion: ``d`` in ``[0, 0.5)``; every interior node moves by a
+            seeded random vector of length ``<= d * h`` (``h`` the smallest
+            adjacent grid spacing of that node).  Boundary nodes stay in
+            place.  Convexity is guaranteed for ``d < 0.25`` (every corner
+            cross product stays ``>= (1 - 4d) a b`` for a cell of sides
+            ``a, b``) and checked for any ``d``.
+        seed: Seed of the random generator used by ``distortion``.
+
+    Returns:
+        The mesh; every cell is strictly convex and counter-clockwise.
+
+    Raises:
+        ValueError: On invalid arguments.
+        RuntimeError: If the distortion produced a non-convex cell.
+    """
+    _check_rectangle_args(lx, ly, nx, ny, cell_type, grading, distortion)
+    nx, ny = int(nx), int(ny)
+    xs = _graded_coordinates(x0, lx, nx, grading[0])
+    ys = _graded_coordinates(y0, ly, ny, grading[1])
+    points = _distort_interior(xs, ys, distortion, seed)
+    quads = _grid_quads(nx, ny)
+    if not cells_are_convex_ccw(points, quads):
+        raise RuntimeError(
+            f"distortion={distortion} produced a non-convex cell; use a smaller value"
+        )
+    cells = quads if cell_type == "quadrilateral" else _split_quads(quads, nx)
+    return PlateMesh(points, cells, cell_type)
+
+
+# --------------------------------------------------------------------------
+# gmsh
+# --------------------------------------------------------------------------
+
+
+@contextlib.contextmanager
+def _gmsh_session() -> Iterator[Any]:
+    """Initialize gmsh quietly, yield the module, always finalize.
+
+    Raises:
+        RuntimeError: If gmsh is already initialized by someone else (this
+            module never shares, nor finalizes, a foreign session).
+    """
+    import gmsh
+
+    if gmsh.isInitialized():
+        raise RuntimeError("gmsh is already initialized; finalize it before calling this")
+    gmsh.initialize(readConfigFiles=False, interruptible=False)
+    try:
+        gmsh.option.setNumber("General.Terminal", 0)
+        gmsh.option.setNumber("General.Verbosity", 0)
+        yield gmsh
+    finally:
+        gmsh.finalize()
+
+
+_QUAD_STRATEGIES: tuple[tuple[int, int, float], ...] = (
+    (1, 0, 1.0),  # blossom recombination: best quality, may leave triangles
+    (3, 0, 1.0),  # blossom full-quad
+    (1, 1, 2.0),  # blossom + split into quads (all-quad by construction), size 2h -> ~h
+)
+"""(Mesh.RecombinationAlgorithm, Mesh.SubdivisionAlgorithm, size factor), tried in order."""
+
+
+def _check_embed_points(
+    x0: float, y0: float, lx: float, ly: float, pts: Sequence[Sequence[float]]
+) -> np.ndarray:
+    """Embed points as a ``(K, 2)`` array; each strictly inside, no duplicates."""
+    arr = np.asarray(pts, dtype=np.float64).reshape(-1, 2)
+    tol = 1e-9 * max(lx, ly)
+    inside = (
+        (arr[:, 0] > x0 + tol) & (arr[:, 0] < x0 + lx - tol)
+        & (arr[:, 1] > y0 + tol) & (arr[:, 1] < y0 + ly - tol)
+    )
+    if not np.all(inside):
+        raise ValueError(f"embed_points must lie strictly inside the rectangle: {arr[~inside]}")
+    if len(np.unique(arr, axis=0)) != len(arr):
+        raise ValueError("embed_points contain duplicates")
+    return arr
+
+
+def _build_rectangle_geometry(
+    gmsh: Any, x0: float, y0: float, lx: float, ly: float, h: float, embed: np.ndarray
+) -> None:
+    """Add the rectangle surface (tag 1) with points embedded to the model."""
+    geo = gmsh.model.geo
+    corners = [(x0, y0), (x0 + lx, y0), (x0 + lx, y0 + ly), (x0, y0 + ly)]
+    p = [geo.addPoint(x, y, 0.0, h) for x, y in corners]
+    lines = [geo.addLine(p[k], p[(k + 1) % 4]) for k in range(4)]
+    surface = geo.addPlaneSurface([geo.addCurveLoop(lines)])
+    inner = [geo.addPoint(float(x), float(y), 0.0, h) for x, y in embed]
+    geo.synchronize()
+    if inner:
+        gmsh.model.mesh.embed(0, inner, 2, surface)
+
+
+def _extract_2d_mesh(gmsh: Any, source: str) -> tuple[np.ndarray, np.ndarray, str]:
+    """Nodes used by the 2D elements of the current gmsh model.
+
+    Nodes are kept in increasing tag order and renumbered from 0; cells are
+    reoriented counter-clockwise.
+
+    Args:
+        gmsh: The initialized gmsh module.
+        source: Name used in error messages (e.g. a file path).
+
+    Returns:
+        ``(points (N, 3), cells (M, k), cell_type)``.
+
+    Raises:
+        ValueError: If there are no 2D elements, both quads and triangles, or
+            another 2D element type.
+    """
+    types, _, node_tags = gmsh.model.mesh.getElements(2)
+    by_type = {int(t): np.asarray(n, dtype=np.int64) for t, n in zip(types, node_tags) if len(n)}
+    if not by_type:
+        raise ValueError(f"{source}: no 2D cells found")
+    known = {v: k for k, v in _GMSH_ELEMENT_TYPE.items()}
+    unknown = sorted(set(by_type) - set(known))
+    if unknown:
+        names = [gmsh.model.mesh.getElementProperties(t)[0] for t in unknown]
+        raise ValueError(f"{source}: unsupported 2D element types {names}")
+    if len(by_type) > 1:
+        raise ValueError(f"{source}: mixes quadrilateral and triangle cells")
+    (etype, conn), = by_type.items()
+    cell_type = known[etype]
+    conn = conn.reshape(-1, CELL_TYPES[cell_type])
+    all_tags, coords, _ = gmsh.model.mesh.getNodes()
+    all_tags = np.asarray(all_tags, dtype=np.int64)
+    coords = np.asarray(coords, dtype=np.float64).reshape(-1, 3)
+    used = np.unique(conn)
+    lookup = np.full(int(max(all_tags.max(), used.max())) + 1, -1, dtype=np.int64)
+    lookup[all_tags] = np.arange(len(all_tags))
+    if np.any(lookup[used] < 0):
+        raise ValueError(f"{source}: cells reference undefined nodes")
+    renumber = np.full(len(lookup), -1, dtype=np.int64)
+    renumber[used] = np.arange(len(used))
+    points = coords[lookup[used]]
+    cells = orient_ccw(points[:, :2], renumber[conn])
+    return points, cells, cell_type
+
+
+def gmsh_rectangle(
+    x0: float,
+    y0: float,
+    lx: float,
+    ly: float,
+    h: float,
+    *,
+    cell_type: str = "quadrilateral",
+    embed_points: Sequence[Sequence[float]] = (),
+    seed: int = 0,
+) -> PlateMesh:
+    """Unstructured gmsh mesh of the rectangle ``[x0, x0+lx] x [y0, y0+ly]``.
+
+    Uses gmsh's Frontal-Delaunay algorithm with target element size ``h``.
+    For quadrilaterals the triangulation is recombined (blossom); should that
+    leave triangles, blossom full-quad is tried, and finally a blossom mesh of
+    size ``2h`` split into quads (all-quad by construction, edges ~``h``).
+    gmsh runs quietly in its own session, finalized on return or error.
+
+    Args:
+        x0: Lower-left corner x [m].
+        y0: Lower-left corner y [m].
+        lx: Side length in x [m], > 0.
+        ly: Side length in y [m], > 0.
+        h: Target element size [m], > 0.
+        cell_type: ``"quadrilateral"`` (only quads) or ``"triangle"``.
+        embed_points: Points ``(x, y)`` strictly inside the rectangle that
+            become mesh nodes (e.g. probe points).
+        seed: gmsh ``Mesh.RandomSeed``.
+
+    Returns:
+        The mesh, cells counter-clockwise.  Each embedded point coincides
+        with a node (up to round-off).
+
+    Raises:
+        ValueError: On invalid arguments.
+        RuntimeError: If gmsh is already initialized, or no strategy gave an
+            all-quad mesh.
+    """
+    if not (lx > 0 and ly > 0 and h > 0):
+        raise ValueError(f"lx, ly and h must be positive, got {lx}, {ly}, {h}")
+    if cell_type not in CELL_TYPES:
+        raise ValueError(f"cell_type must be one of {sorted(CELL_TYPES)}, got {cell_type!r}")
+    embed = _check_embed_points(x0, y0, lx, ly, embed_points)
+    quad = cell_type == "quadrilateral"
+    with _gmsh_session() as gmsh:
+        gmsh.model.add("rectangle")
+        _build_rectangle_geometry(gmsh, x0, y0, lx, ly, h, embed)
+        gmsh.option.setNumber("Mesh.Algorithm", 6)
+        gmsh.option.setNumber("Mesh.RandomSeed", int(seed))
+        gmsh.option.setNumber("Mesh.RecombineAll", int(quad))
+        for recombination, subdivision, factor in _QUAD_STRATEGIES if quad else ((0, 0, 1.0),):
+            gmsh.model.mesh.clear()
+            gmsh.option.setNumber("Mesh.RecombinationAlgorithm", recombination)
+            gmsh.option.setNumber("Mesh.SubdivisionAlgorithm", subdivision)
+            gmsh.option.setNumber("Mesh.MeshSizeFactor", factor)
+            gmsh.model.mesh.generate(2)
+            types = set(gmsh.model.mesh.getElementTypes(2))
+            if types == {_GMSH_ELEMENT_TYPE[cell_type]}:
+                break
+        else:
+            raise RuntimeError(f"gmsh could not produce an all-quad mesh for h={h}")
+        points, cells, got = _extract_2d_mesh(gmsh, "gmsh_rectangle")
+    assert got == cell_type
+    return PlateMesh(points[:, :2], cells, cell_type)
+
+
+def _check_planar(points: np.ndarray, source: str) -> None:
+    """Raise ``ValueError`` naming ``source`` unless all z are equal (to round-off)."""
+    if len(points) == 0:
+        return
+    extent = float(np.ptp(points[:, :2], axis=0).max())
+    spread = float(np.ptp(points[:, 2]))
+    if spread > _PLANARITY_RTOL * max(extent, np.finfo(float).tiny):
+        raise ValueError(f"{source}: mesh is not planar (z varies by {spread:g})")
+
+
+def read_mesh(path: str | os.PathLike[str]) -> PlateMesh:
+    """Read a planar 2D gmsh ``.msh`` file.
+
+    The nodes referenced by the 2D cells are kept in increasing gmsh tag
+    order (so :func:`write_mesh` output round-trips exactly in numbering),
+    the constant z coordinate is dropped and cells are made counter-clockwise.
+
+    Args:
+        path: The ``.msh`` file.
+
+    Returns:
+        The mesh.
+
+    Raises:
+        FileNotFoundError: If ``path`` does not exist (message names it).
+        ValueError: If gmsh cannot read the file, it has no 2D cells, mixes
+            quads and triangles, holds other 2D element types, or is not
+            planar ``z = const`` (messages name the file).
+        RuntimeError: If gmsh is already initialized.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"mesh file not found: {path}")
+    with _gmsh_session() as gmsh:
+        try:
+            gmsh.open(str(path))
+        except Exception as exc:  # gmsh raises a bare Exception
+            raise ValueError(f"{path}: gmsh cannot read this file ({exc})") from exc
+        points, cells, cell_type = _extract_2d_mesh(gmsh, str(path))
+    _check_planar(points, str(path))
+    return PlateMesh(points[:, :2], cells, cell_type)
+
+
+def write_mesh(mesh: PlateMesh, path: str | os.PathLike[str]) -> Path:
+    """Write a mesh as an ASCII gmsh 4.1 ``.msh`` file (z = 0).
+
+    Node ``i`` gets tag ``i + 1`` and cell ``k`` tag ``k + 1``, all in one
+    discrete surface, so :func:`read_mesh` returns the same mesh (provided
+    every point is used by a cell).  Parent directories are created.
+
+    Args:
+        mesh: The mesh to write.
+        path: Destination; should end in ``.msh``.
+
+    Returns:
+        The written path.
+
+    Raises:
+        RuntimeError: If gmsh is already initialized.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    xyz = np.zeros((mesh.num_points, 3))
+    xyz[:, :2] = mesh.points
+    with _gmsh_session() as gmsh:
+        gmsh.model.add("plate")
+        surface = gmsh.model.addDiscreteEntity(2)
+        gmsh.model.mesh.addNodes(2, surface, np.arange(1, mesh.num_points + 1), xyz.ravel())
+        gmsh.model.mesh.addElementsByType(
+            surface,
+            _GMSH_ELEMENT_TYPE[mesh.cell_type],
+            np.arange(1, mesh.num_cells + 1),
+            (mesh.cells + 1).ravel(),
+        )
+        gmsh.option.setNumber("Mesh.MshFileVersion", 4.1)
+        gmsh.option.setNumber("Mesh.Binary", 0)
+        gmsh.write(str(path))
+    return path
+
+
+# --------------------------------------------------------------------------
+# DOLFINx
+# --------------------------------------------------------------------------
+
+
+def to_dolfinx(mesh: PlateMesh, comm: Any) -> Any:
+    """Build a distributed DOLFINx mesh (gdim 2, Lagrange degree-1 geometry).
+
+    The data of rank 0 is used; other ranks contribute empty arrays, and
+    DOLFINx partitions the mesh over ``comm``.  Quads are reordered from CCW
+    ``[a, b, c, d]`` to DOLFINx's tensor-product order ``[a, b, d, c]``.
+    The original node / cell numbers are available as
+    ``msh.geometry.input_global_indices`` and
+    ``msh.topology.original_cell_index``.
+
+    Args:
+        mesh: The plate mesh (only rank 0's is read).
+        comm: An ``mpi4py`` communicator.
+
+    Returns:
+        A ``dolfinx.mesh.Mesh`` with float64 geometry.
+    """
+    import dolfinx_solver  # noqa: F401  (must precede dolfinx: orders MPI first)
+    import basix.ufl
+    import dolfinx.mesh
+
+    nv = CELL_TYPES[mesh.cell_type]
+    if comm.rank == 0:
+        cells = mesh.cells[:, _DOLFINX_QUAD_ORDER] if nv == 4 else mesh.cells
+        x = mesh.points
+    else:
+        cells = np.empty((0, nv), dtype=np.int64)
+        x = np.empty((0, 2), dtype=np.float64)
+    element = basix.ufl.element("Lagrange", mesh.cell_type, 1, shape=(2,))
+    return dolfinx.mesh.create_mesh(
+        comm, np.ascontiguousarray(cells, dtype=np.int64), element,
+        np.ascontiguousarray(x, dtype=np.float64),
+    )

@@ -1,0 +1,690 @@
+"""Run a static ANCF scene with the independent NumPy reference solver.
+
+``dea-fenicsx run SCENE --solver reference`` lands here.  The scene semantics are those
+of :mod:`dea_fenicsx.analysis` (same mesh, boundary conditions, stages, probes, energies
+and result format), but every piece of mechanics comes from
+:mod:`dea_fenicsx.reference_solver` (hand-derived residual and tangent, sparse LU Newton)
+and from this module: nothing of the UFL code (``kinematics``, ``material``, ``model``,
+``solvers``) is imported, so an agreement between the two solvers means something.
+
+Shared with the FEniCSx path, because they are *input policy*, not mechanics:
+the validated scene (:mod:`scene`), the mesh generators (:func:`analysis._plate_mesh`,
+:mod:`geometry`), the nodal level-set values (:mod:`electrode`'s NumPy functions), the
+rule of which (field, component) a boundary-condition kind fixes
+(:func:`analysis._bc_components`) and the result format (:mod:`results`).
+
+Computed independently here: the nodes of the boundary edges and point conditions, the
+load vectors, the homogeneous prestretch state (its thickness stretch from
+:math:`P_{33} = 0` of the reference solver's own stress), the Newton stepping with step
+cuts, the probe interpolation (containing cell found and the bilinear map inverted here,
+then the reference solver's ACM shape functions), the energies and the electrode area.
+
+Stages (each only if the scene asks for it), as in :mod:`analysis`:
+
+1. ``prestretch`` (``prestretch.mode = 'stage'``): reference mesh = frame mesh /
+   lambda_p; the boundary values go linearly from the reference to the homogeneous state
+   diag(lambda_p, lambda_p, lambda_3); the initial guess of each step is the homogeneous
+   state diag(l, l, l3(l)), l = 1 + s (lambda_p - 1).
+2. ``load``: loads ramped by the load factor 0 -> 1, prescribed displacements added.
+3. ``voltage``: voltage ramped 0 -> ``voltage.value`` at constant load factor.
+
+Each step is solved by :func:`newton` here (the reference solver's hand-derived residual
+and tangent, a consistent Dirichlet predictor, sparse LU; by default it iterates to the
+round-off level rather than to the FEniCSx default ``1e-13 mu H L``, so that the
+reference is the tighter of the two; an explicit ``solver.atol`` is honoured).  A failed
+step is halved and the step grows back after a success, the stage stops after
+``solver.max_cuts`` consecutive cuts, and when the voltage was rising the failure is
+classified as an electromechanical instability when the smallest-magnitude eigenvalue of
+the free-DOF tangent has fallen below 5 % of its value at the stage start (as :mod:`solvers` does).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import shutil
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import scipy.sparse.linalg as spla
+
+from . import electrode as electrode_mod
+from . import reference_solver as rs
+from . import results as results_mod
+from .analysis import _bc_components, _plate_mesh
+from .scene import EPS0, Scene, SceneError
+
+SOLVER_NAME = "dea-fenicsx-reference"
+EXIT_OK, EXIT_INPUT, EXIT_STOPPED = 0, 2, 3
+STATUS_OK, STATUS_EMI, STATUS_DIVERGED = "converged", "electromechanical_instability", "diverged"
+_FIELDS = {"r": 0, "r_x": 1, "r_y": 2, "r_z": 3}
+
+
+# ---------------------------------------------------------------------------
+# Setup
+# ---------------------------------------------------------------------------
+@dataclasses.dataclass
+class _Stage:
+    name: str
+    steps: int
+    voltage: tuple[float, float]
+    load_factor: tuple[float, float]
+    bc_target: np.ndarray          # values at the Dirichlet DOFs at the end of the stage
+    predictor: Callable | None = None   # s -> full state (N, 4, 3)
+    max_cuts: int = 14
+
+
+@dataclasses.dataclass
+class _Setup:
+    scene: Scene
+    points: np.ndarray      # reference mesh (unstretched for prestretch 'stage')
+    cells: np.ndarray
+    problem: rs.ReferenceProblem
+    point_loads: list       # [(node, force (3,))] at load factor 1
+    edge_loads: list        # [((n1, n2), traction (3,))] at load factor 1
+    d_idx: np.ndarray       # Dirichlet DOFs (sorted, unique)
+    stages: list
+    probes: dict            # name -> reference point (x, y)
+    scale: float            # lambda_p
+    q0: np.ndarray          # reference state, flat
+    timings: dict
+
+
+def _affine_state(points: np.ndarray, A: np.ndarray) -> np.ndarray:
+    """r = A (x, y, 0), r_x = A e1, r_y = A e2, r_z = A e3; shape (N, 4, 3)."""
+    q = np.zeros((len(points), 4, 3))
+    X = np.column_stack([points, np.zeros(len(points))])
+    q[:, 0] = X @ A.T
+    q[:, 1], q[:, 2], q[:, 3] = A[:, 0], A[:, 1], A[:, 2]
+    return q
+
+
+def thickness_stretch(stretch: float, problem: rs.ReferenceProblem) -> float:
+    """lambda_3 of the equibiaxial state diag(l, l, lambda_3) with P_33 = 0 (no field).
+
+    Uses the reference solver's own first Piola stress (:func:`reference_solver.material_response`).
+    """
+    from scipy.optimize import brentq
+
+    def p33(l3):
+        F = np.diag([stretch, stretch, l3])
+        _, P = rs.material_response(F, law=problem.law, mu=problem.mu, lam=problem.lam,
+                                    kappa=problem.kappa, order=1)
+        return P[2, 2]
+
+    return float(brentq(p33, 1e-6, 10.0, xtol=1e-15, rtol=1e-15))
+
+
+def _boundary_edges(cells: np.ndarray) -> np.ndarray:
+    """Edges (n1, n2) that belong to exactly one cell, in that cell's CCW order."""
+    e = np.concatenate([cells[:, [k, (k + 1) % 4]] for k in range(4)])
+    key = np.sort(e, axis=1)
+    _, inv, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    return e[counts[inv.ravel()] == 1]
+
+
+def _edge_on_side(points, cells, box, edge: str, what: str) -> np.ndarray:
+    """Boundary edges with both vertices on one side of the bounding box."""
+    xmin, ymin, xmax, ymax = box
+    tol = 1e-9 * max(xmax - xmin, ymax - ymin)
+    axis, value = {"left": (0, xmin), "right": (0, xmax), "bottom": (1, ymin),
+                   "top": (1, ymax)}[edge]
+    be = _boundary_edges(cells)
+    on = np.abs(points[be, axis] - value) < tol
+    sel = be[on.all(axis=1)]
+    if len(sel) == 0:
+        raise SceneError(f"{what}: no mesh edge lies on the '{edge}' side of the domain")
+    return sel
+
+
+def _vertex(points, pt, box, what: str) -> int:
+    h = 1e-8 * max(box[2] - box[0], box[3] - box[1])
+    d = np.hypot(points[:, 0] - pt[0], points[:, 1] - pt[1])
+    i = int(np.argmin(d))
+    if d[i] >= h:
+        raise SceneError(f"{what}: the point {list(np.asarray(pt).tolist())} is not a mesh vertex")
+    return i
+
+
+def build(scene: Scene, log: Callable[[str], None] | None = None) -> _Setup:
+    """Mesh, reference problem, Dirichlet DOFs and stages of a static ANCF scene."""
+    log = log or (lambda _m: None)
+    t0 = time.perf_counter()
+    if scene["scene"]["analysis"] != "static":
+        raise SceneError(f"scene.analysis: the reference solver runs only 'static' scenes, "
+                         f"got {scene['scene']['analysis']!r}")
+    plate = scene["plate"]
+    if plate["variant"] != "ancf":
+        raise SceneError(f"plate.variant: the reference solver implements only the 'ancf' "
+                         f"plate, got {plate['variant']!r}")
+    pre, mat, el = scene["prestretch"], scene["material"], scene["electrode"]
+    lam_p = pre["stretch"] if pre["mode"] == "stage" else 1.0
+    points_of_interest = [p["at"] for p in scene["probe"]] + \
+        [ld["at"] for ld in scene["load"] if ld["type"] == "point"] + \
+        [bc["at"] for bc in scene["bc"] if bc["where"] == "point"]
+    pm = _plate_mesh(scene, points_of_interest)
+    if pm.cell_type != "quadrilateral":
+        raise SceneError(f"geometry.cell_type: the reference ANCF solver needs quadrilateral "
+                         f"cells, got {pm.cell_type!r}")
+    points = np.array(pm.points, dtype=float) / lam_p
+    cells = np.array(pm.cells, dtype=np.int64)
+    xmin, ymin = points.min(axis=0)
+    xmax, ymax = points.max(axis=0)
+    box = (float(xmin), float(ymin), float(xmax), float(ymax))
+
+    H = plate["thickness"]
+    if pre["mode"] == "reference":
+        H = H / pre["stretch"] ** 2
+    mu = mat["shear_modulus"]
+    bulk = mat["bulk_modulus"] if mat["bulk_modulus"] >= 0 else mat["bulk_ratio"] * mu
+    edges = pm.edges()
+    width = el["heaviside_width"]
+    if width <= 0:
+        width = 1.5 * float(np.mean(np.linalg.norm(points[edges[:, 0]] - points[edges[:, 1]],
+                                                   axis=1))) * lam_p
+    phi = None
+    if el["type"] == "shapes":
+        phi = electrode_mod.level_set_from_shapes(el["shapes"], lam_p * points[:, 0],
+                                                  lam_p * points[:, 1])
+    elif el["type"] == "expression":
+        phi = electrode_mod.level_set_from_expression(el["expression"], lam_p * points[:, 0],
+                                                      lam_p * points[:, 1])
+    q_deg = plate["quadrature_degree"]
+    problem = rs.ReferenceProblem(
+        points=points, cells=cells, H=H, mu=mu, law=mat["law"],
+        lam=bulk if mat["law"] == "logJ" else 0.0,
+        kappa=bulk if mat["law"] == "penalty" else 0.0,
+        eps=mat["relative_permittivity"] * EPS0, voltage=0.0, phi=phi,
+        heaviside_width=width, heaviside_floor=el["heaviside_floor"],
+        # basix's default rule on quadrilaterals: Gauss-Jacobi (= Gauss-Legendre),
+        # (degree + 2) // 2 points per direction
+        n_gauss=(q_deg + 2) // 2, n_gauss_z=plate["thickness_points"])
+
+    # loads (at load factor 1)
+    point_loads, edge_loads = [], []
+    for i, ld in enumerate(scene["load"]):
+        if ld["type"] == "point":
+            n = _vertex(points, np.asarray(ld["at"]) / lam_p, box, f"load[{i}].at")
+            point_loads.append((n, np.asarray(ld["force"], dtype=float)))
+        else:
+            for e in _edge_on_side(points, cells, box, ld["edge"], f"load[{i}].edge"):
+                edge_loads.append(((int(e[0]), int(e[1])), np.asarray(ld["force"], dtype=float)))
+
+    # Dirichlet DOFs and the prescribed displacement per DOF (last condition wins)
+    prescribed: dict[int, float] = {}
+    for i, bc in enumerate(scene["bc"]):
+        where = bc["where"]
+        if where == "point":
+            groups = [([_vertex(points, np.asarray(bc["at"]) / lam_p, box, f"bc[{i}].at")],
+                       "point")]
+        else:
+            sides = ("left", "right", "bottom", "top") if where == "boundary" else (where,)
+            groups = [(np.unique(_edge_on_side(points, cells, box, s, f"bc[{i}].where")), s)
+                      for s in sides]
+        for nodes, side in groups:
+            for fld, comp in _bc_components("ancf", bc["type"], side, bc["components"]):
+                d = bc["displacement"][comp] if fld == "r" else 0.0
+                for n in nodes:
+                    prescribed[rs.dof_index(n, _FIELDS[fld], comp)] = d
+    d_idx = np.array(sorted(prescribed), dtype=np.int64)
+    d_disp = np.array([prescribed[k] for k in d_idx.tolist()])
+
+    # stages
+    q0 = rs.reference_state(points).reshape(-1)
+    l3 = thickness_stretch(lam_p, problem) if lam_p != 1.0 else 1.0
+    base = _affine_state(points, np.diag([lam_p, lam_p, l3])).reshape(-1)
+    stages = []
+    if lam_p != 1.0:
+        def predictor(s, lp=lam_p):
+            lam = 1.0 + s * (lp - 1.0)
+            return _affine_state(points, np.diag([lam, lam, thickness_stretch(lam, problem)]))
+        stages.append(_Stage("prestretch", pre["steps"], (0.0, 0.0), (0.0, 0.0),
+                             base[d_idx], predictor))
+    has_loads = bool(scene["load"]) or bool(np.any(d_disp != 0))
+    target = base[d_idx] + d_disp
+    if has_loads:
+        stages.append(_Stage("load", scene["loads"]["steps"], (0.0, 0.0), (0.0, 1.0), target))
+    lf = 1.0 if has_loads else 0.0
+    if scene["voltage"]["value"] != 0.0:
+        stages.append(_Stage("voltage", scene["voltage"]["steps"],
+                             (0.0, scene["voltage"]["value"]), (lf, lf), target))
+    probes = {p["name"]: (p["at"][0] / lam_p, p["at"][1] / lam_p) for p in scene["probe"]}
+    if probes:
+        locate(points, cells, np.array(list(probes.values())))  # raises if outside
+    log(f"mesh: {len(cells)} quadrilateral cells, {problem.num_dofs} unknowns (ancf, reference)")
+    return _Setup(scene, points, cells, problem, point_loads, edge_loads, d_idx, stages,
+                  probes, lam_p, q0, {"setup": time.perf_counter() - t0})
+
+
+# ---------------------------------------------------------------------------
+# Probes: containing cell, inverse bilinear map, ACM interpolation
+# ---------------------------------------------------------------------------
+def _pull_back(xe: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Parametric point (xi, eta) in [0, 1]^2 of the bilinear map of ``xe`` (4, 2) at p."""
+    xi = np.array([0.5, 0.5])
+    for _ in range(50):
+        N, Nx, Ne = rs.bilinear_shape_functions(xi[0], xi[1])
+        r = N @ xe - p
+        J = np.column_stack([Nx @ xe, Ne @ xe])
+        dxi = np.linalg.solve(J, -r)
+        xi = xi + dxi
+        if np.abs(dxi).max() < 1e-15:
+            break
+    return xi
+
+
+def locate(points: np.ndarray, cells: np.ndarray, pts: np.ndarray):
+    """For each point (n, 2): (cell index, parametric point) of a cell containing it.
+
+    Raises SceneError for points outside the mesh.
+    """
+    xe_all = points[cells]                              # (M, 4, 2)
+    lo, hi = xe_all.min(axis=1), xe_all.max(axis=1)
+    h = 1e-10 * float(np.ptp(points, axis=0).max())
+    out = []
+    for p in np.asarray(pts, dtype=float).reshape(-1, 2):
+        cand = np.nonzero(np.all((lo - h <= p) & (p <= hi + h), axis=1))[0]
+        best = None
+        for c in cand:
+            xi = _pull_back(xe_all[c], p)
+            excess = float(np.max(np.maximum(np.maximum(-xi, xi - 1.0), 0.0)))
+            if best is None or excess < best[2]:
+                best = (int(c), xi, excess)
+            if excess == 0.0:
+                break
+        if best is None or best[2] > 1e-9:
+            raise SceneError(f"probe: point {p.tolist()} is outside the plate mesh")
+        out.append((best[0], np.clip(best[1], 0.0, 1.0)))
+    return out
+
+
+def evaluate(setup: _Setup, q: np.ndarray, located) -> np.ndarray:
+    """Mid-plane position r0 at points located by :func:`locate`; (n, 3)."""
+    return _evaluate(setup.points, setup.cells, q, located)
+
+
+def _evaluate(points, cells, q, located) -> np.ndarray:
+    q = np.asarray(q).reshape(-1, 4, 3)
+    vals = np.zeros((len(located), 3))
+    for i, (c, xi) in enumerate(located):
+        xe = points[cells[c]]
+        _, S0, _, _ = rs.element_kinematics(xe, [xi[0]], [xi[1]], [0.0])
+        e = q[cells[c]].reshape(16, 3)          # A = 4 * vertex + field
+        vals[i] = S0[0] @ e
+    return vals
+
+
+def interpolate(points, cells, q, pts) -> np.ndarray:
+    """Mid-plane position r0 (n, 3) of the ANCF state q (N, 4, 3) at reference points (n, 2).
+
+    The containing cell is searched, the bilinear map inverted by Newton's method and
+    the reference solver's ACM interpolant evaluated there.
+    """
+    points = np.asarray(points, dtype=float)
+    cells = np.asarray(cells, dtype=np.int64)
+    return _evaluate(points, cells, q, locate(points, cells, pts))
+
+
+# ---------------------------------------------------------------------------
+# Energies
+# ---------------------------------------------------------------------------
+def energies(setup: _Setup, q: np.ndarray) -> dict[str, float]:
+    """Elastic, electric (enthalpy), external and total energy at the problem's loads.
+
+    Same conventions as ``model.PlateModel.energies``: external = -(f . (q - q_ref)),
+    the consistent load vector f of the point forces and edge tractions at the current
+    load factor (= -s f.(q - q_ref) - s int t.u0 ds).
+    """
+    pb = setup.problem
+    geom = rs._geometry(pb)
+    h = rs._indicator(pb, geom)
+    q = np.asarray(q, dtype=float).reshape(-1)
+    qe = q[geom["dofs"]].reshape(len(setup.cells), 16, 3)
+    F = np.einsum("cAi,cqAJ->cqiJ", qe, geom["B"])
+    psi_m, _ = rs.material_response(F, law=pb.law, mu=pb.mu, lam=pb.lam, kappa=pb.kappa,
+                                    order=1)
+    efield = np.array([0.0, 0.0, pb.voltage / pb.H])
+    # with all moduli zero the density is the electric enthalpy alone (W_m = 0 exactly)
+    psi_e, _ = rs.material_response(F, law=pb.law, mu=0.0, lam=0.0, kappa=0.0, eps=pb.eps,
+                                    efield=efield, indicator=h, order=1)
+    W = geom["W"]
+    elastic = float(np.sum(W * psi_m))
+    electric = float(np.sum(W * psi_e)) if pb.eps != 0.0 and pb.voltage != 0.0 else 0.0
+    fext = rs.external_force(pb, 1.0)
+    external = 0.0 - float(fext @ (q - setup.q0))
+    return {"elastic": elastic, "electric": electric, "external": external,
+            "total": elastic + electric + external}
+
+
+def electrode_area(setup: _Setup) -> float:
+    """int_A H_s(phi) dA over the reference mid-plane (same in-plane rule as the forms)."""
+    pb = setup.problem
+    geom = rs._geometry(pb)
+    h = rs._indicator(pb, geom)
+    return float(np.sum(geom["W"] * h)) / pb.H
+
+
+# ---------------------------------------------------------------------------
+# Stepping
+# ---------------------------------------------------------------------------
+def _apply(setup: _Setup, voltage: float, load_factor: float) -> None:
+    """Put the step's voltage and loads into the problem (assembled at factor 1)."""
+    pb = setup.problem
+    pb.voltage = float(voltage)
+    pb.point_forces = [(n, load_factor * f) for n, f in setup.point_loads]
+    pb.edge_tractions = [(e, load_factor * t) for e, t in setup.edge_loads]
+
+
+def _smallest_eigenvalue(setup: _Setup, q: np.ndarray, free: np.ndarray) -> float:
+    """Smallest-magnitude eigenvalue of the free-DOF tangent at q (current loads)."""
+    _, _, K = rs.assemble(setup.problem, q, 1.0)
+    Kff = K[free][:, free].tocsc()
+    try:
+        vals = spla.eigsh(Kff, k=1, sigma=0.0, which="LM", return_eigenvectors=False)
+    except (RuntimeError, spla.ArpackError):
+        return float("nan")
+    return float(vals[0])
+
+
+def _solve_linear(A, b):
+    """x with A x = b (A symmetric, CSC): SuperLU in symmetric mode with a minimum-degree
+    ordering of A + A^T and no pivoting (fast), checked, else SuperLU with partial pivoting."""
+    try:
+        x = spla.splu(A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                      options={"SymmetricMode": True}).solve(b)
+        if np.all(np.isfinite(x)) and \
+                np.linalg.norm(A @ x - b) <= 1e-8 * max(np.linalg.norm(b), 1e-300):
+            return x
+    except RuntimeError:
+        pass
+    try:
+        x = spla.splu(A).solve(b)
+    except RuntimeError:        # singular
+        return None
+    return x if np.all(np.isfinite(x)) else None
+
+
+def _state(pb, q):
+    """(R, K) at q at the problem's current loads, or None if not finite (e.g. det F <= 0)."""
+    try:
+        energy, R, K = rs.assemble(pb, q, 1.0)
+    except (np.linalg.LinAlgError, FloatingPointError, ValueError):
+        return None
+    if not (np.isfinite(energy) and np.all(np.isfinite(R)) and np.all(np.isfinite(K.data))):
+        return None
+    return R, K
+
+
+def newton(pb: rs.ReferenceProblem, q: np.ndarray, d_idx: np.ndarray, d_new: np.ndarray,
+           free: np.ndarray, rtol: float, atol: float, floor: float, max_it: int,
+           stol: float = 1e-12):
+    """Newton solve of R_f(q) = 0 with the Dirichlet DOFs moved from q[d_idx] to d_new.
+
+    The first correction is the consistent predictor K_ff dq_f = -(R_f + K_fd dq_d) (it
+    also applies the Dirichlet increment); R0 is the norm of its right-hand side.  The
+    iteration stops when ||R_f|| <= max(rtol R0, atol), or -- at round-off -- when the
+    correction is below ``stol`` ||q|| (PETSc SNES's step test) while ||R_f|| <=
+    max(1e-6 R0, floor), ``floor`` an estimate of the round-off level of the internal
+    force.  With atol = 0 (the default here) the state is thus converged to round-off.
+    A correction leading to a non-finite state is halved (up to 12 times).
+    Returns (converged, q, iterations); q is the input state if not converged.
+    """
+    q_in = q
+    q = q.copy()
+    st = _state(pb, q)
+    if st is None:
+        return False, q_in, 0
+    R, K = st
+    dq_d = d_new - q[d_idx]
+    Kfree = K[free]
+    rhs = -R[free] - (Kfree[:, d_idx] @ dq_d if len(d_idx) else 0.0)
+    R0 = float(np.linalg.norm(rhs))
+    if R0 <= atol and not np.any(dq_d):
+        return True, q, 0
+    Kff = Kfree[:, free].tocsc()
+    its, first = 0, True
+    while its < max_it:
+        dq_f = _solve_linear(Kff, rhs)
+        if dq_f is None:
+            return False, q_in, its
+        its += 1
+        alpha = 1.0
+        for _ in range(12):
+            q_try = q.copy()
+            q_try[free] += alpha * dq_f
+            if first:
+                q_try[d_idx] = d_new if alpha == 1.0 else q[d_idx] + alpha * dq_d
+            st = _state(pb, q_try)
+            if st is not None:
+                break
+            alpha *= 0.5
+        else:
+            return False, q_in, its
+        if first and alpha != 1.0:      # Dirichlet increment only partly applied: cut the step
+            return False, q_in, its
+        first = False
+        q = q_try
+        R, K = st
+        rhs = -R[free]
+        res = float(np.linalg.norm(rhs))
+        if res <= max(rtol * R0, atol):
+            return True, q, its
+        if alpha * np.linalg.norm(dq_f) <= stol * np.linalg.norm(q) and \
+                res <= max(1e-6 * R0, floor):
+            return True, q, its
+        Kff = K[free][:, free].tocsc()
+    return False, q_in, its
+
+
+@dataclasses.dataclass
+class _StageResult:
+    status: str
+    message: str
+    steps: list
+    cuts: int
+    newton_iterations: int
+    seconds: float
+    last_voltage: float
+
+
+def _run_stage(setup: _Setup, stage: _Stage, q: np.ndarray, probe, log,
+               instability_ratio: float = 0.05):
+    """One stage with step cutting (policy of ``solvers.run_stage``); returns (q, result)."""
+    t0 = time.perf_counter()
+    sc = setup.scene["solver"]
+    pb = setup.problem
+    free = np.setdiff1d(np.arange(pb.num_dofs), setup.d_idx)
+    atol = sc["atol"] if sc["atol"] > 0 else 0.0
+    floor = rs._default_atol(pb)
+    d_start = q[setup.d_idx].copy()
+    v0, v1 = stage.voltage
+    l0, l1 = stage.load_factor
+    rising = v1 > v0
+    q_start = q.copy()
+
+    def at(s):
+        return v0 + s * (v1 - v0), l0 + s * (l1 - l0), d_start + s * (stage.bc_target - d_start)
+
+    ds_max = 1.0 / max(stage.steps, 1)
+    ds, s, cuts, consecutive, its_total, records = ds_max, 0.0, 0, 0, 0, []
+    status, message = STATUS_OK, ""
+    while s < 1.0 - 1e-14:
+        s_try = min(1.0, s + ds)
+        v, lf, d_new = at(s_try)
+        _apply(setup, v, lf)
+        if stage.predictor is not None:
+            guess = stage.predictor(s_try).reshape(-1)
+            guess[setup.d_idx] = d_new
+        else:
+            guess = q.copy()
+        ok, q_new, its = newton(pb, guess, setup.d_idx, d_new, free, sc["rtol"], atol, floor,
+                                sc["max_iterations"])
+        its_total += its
+        if ok:
+            q, s, consecutive = q_new, s_try, 0
+            records.append({"stage": stage.name, "s": s, "voltage": v, "load_factor": lf,
+                            "newton_iterations": its, "probes": probe(q)})
+            log(f"[{stage.name}] s = {s:.6f}  voltage = {v:.6g} V  Newton its = {its}")
+            ds = min(ds_max, 2 * ds)
+            continue
+        cuts, consecutive = cuts + 1, consecutive + 1
+        log(f"[{stage.name}] step to s = {s_try:.6f} failed; cutting")
+        ds /= 2
+        if consecutive > stage.max_cuts:
+            v_last, lf_last, _ = at(s)
+            if rising:
+                _apply(setup, v0, l0)
+                lam_ref = _smallest_eigenvalue(setup, q_start, free)
+                _apply(setup, v_last, lf_last)
+                lam = _smallest_eigenvalue(setup, q, free)
+                ratio = lam / lam_ref if lam_ref else float("nan")
+                if np.isfinite(ratio) and abs(ratio) < instability_ratio:
+                    status = STATUS_EMI
+                    message = (f"electromechanical instability (limit point) above "
+                               f"{v_last:.6g} V: the smallest tangent eigenvalue fell to "
+                               f"{ratio:.2e} of its initial value")
+            if status == STATUS_OK:
+                status = STATUS_DIVERGED
+                message = (f"Newton failed to converge beyond s = {s:.6g} "
+                           f"(voltage {v_last:.6g} V) after {consecutive} step cuts")
+            log(f"[{stage.name}] {message}")
+            break
+    v_last, lf_last, _ = at(s)
+    _apply(setup, v_last, lf_last)   # the problem holds the loads of the returned state
+    return q, _StageResult(status, message or "converged", records, cuts, its_total,
+                           time.perf_counter() - t0, v_last)
+
+
+# ---------------------------------------------------------------------------
+# Whole run
+# ---------------------------------------------------------------------------
+def nodal_fields(setup: _Setup, q: np.ndarray) -> dict[str, np.ndarray]:
+    """Vertex fields in the exchange-format layout (reference coordinates of the model)."""
+    qb = np.asarray(q).reshape(-1, 4, 3)
+    X = np.column_stack([setup.points, np.zeros(len(setup.points))])
+    pb = setup.problem
+    ind = (np.ones(len(X)) if pb.phi is None else
+           rs.smoothed_heaviside(pb.phi, pb.heaviside_width, pb.heaviside_floor))
+    return {"reference_coordinates": X, "position": qb[:, 0].copy(), "r_x": qb[:, 1].copy(),
+            "r_y": qb[:, 2].copy(), "r_z": qb[:, 3].copy(), "displacement": qb[:, 0] - X,
+            "indicator": np.asarray(ind, dtype=float)}
+
+
+def run_scene(scene: Scene, log: Callable[[str], None] | None = None):
+    """Solve a validated static ANCF scene; returns (result dict, nodal fields dict).
+
+    Raises:
+        SceneError: Lagrange variant, triangles, a point condition or load not at a mesh
+            vertex, an edge without mesh edges, a probe outside the mesh.
+    """
+    from . import __version__
+
+    log = log or (lambda _m: None)
+    setup = build(scene, log)
+    t0 = time.perf_counter()
+    names = list(setup.probes)
+    located = locate(setup.points, setup.cells, np.array([setup.probes[n] for n in names])) \
+        if names else []
+    baseline = {"r": np.column_stack([np.array([setup.probes[n] for n in names]).reshape(-1, 2),
+                                      np.zeros(len(names))]), "frozen": False}
+
+    def probe(qq):
+        if not names:
+            return {}
+        r = evaluate(setup, qq, located)
+        return {n: (r[i] - baseline["r"][i]).tolist() for i, n in enumerate(names)}
+
+    q = setup.q0.copy()
+    _apply(setup, 0.0, 0.0)
+    status, message, stage_results = STATUS_OK, "converged", []
+    for stage in setup.stages:
+        stage.max_cuts = scene["solver"]["max_cuts"]
+        if stage.name != "prestretch" and names and not baseline["frozen"]:
+            baseline["r"], baseline["frozen"] = evaluate(setup, q, located), True
+        q, res = _run_stage(setup, stage, q, probe, log)
+        stage_results.append(res)
+        if res.status != STATUS_OK:
+            status, message = res.status, res.message
+            break
+    t_solve = time.perf_counter() - t0
+
+    history = {"stage": [], "s": [], "voltage": [], "load_factor": [], "newton_iterations": [],
+               "probes": {n: [] for n in names}}
+    for res in stage_results:
+        for rec in res.steps:
+            for k in ("stage", "s", "voltage", "load_factor", "newton_iterations"):
+                history[k].append(rec[k])
+            for n in names:
+                history["probes"][n].append(rec["probes"][n])
+    final = evaluate(setup, q, located) if names else np.zeros((0, 3))
+    probes = {n: {"at": list(scene["probe"][i]["at"]), "position": final[i].tolist(),
+                  "displacement": (final[i] - baseline["r"][i]).tolist()}
+              for i, n in enumerate(names)}
+    stages = [{"name": st.name, "status": r.status, "steps": len(r.steps), "cuts": r.cuts,
+               "newton_iterations": r.newton_iterations, "seconds": r.seconds,
+               "last_voltage": r.last_voltage}
+              for st, r in zip(setup.stages, stage_results, strict=False)]
+    result = {
+        "solver": {"name": SOLVER_NAME, "version": __version__, "variant": "ancf",
+                   "numpy": np.__version__,
+                   "quadrature": {"in_plane_points": setup.problem.n_gauss,
+                                  "thickness_points": setup.problem.n_gauss_z}},
+        "scene": {"name": scene.name, "file": str(scene.path) if scene.path else None},
+        "status": status, "message": message,
+        "mesh": {"cells": int(len(setup.cells)), "vertices": int(len(setup.points)),
+                 "unknowns": int(setup.problem.num_dofs)},
+        "probes": probes, "history": history, "energies": energies(setup, q),
+        "electrode_area": electrode_area(setup), "stages": stages,
+        "last_converged_voltage": float(setup.problem.voltage),
+        "steps": sum(len(r.steps) for r in stage_results),
+        "newton_iterations": sum(r.newton_iterations for r in stage_results),
+        "timings": {**setup.timings, "solve": t_solve},
+    }
+    return result, nodal_fields(setup, q)
+
+
+def main(scene: Scene, out: Path, log: Callable[[str], None] | None = None) -> int:
+    """Run a scene with the reference solver and write its result into ``out``.
+
+    Exit codes as in :mod:`cli`: 0 converged, 2 scene not runnable by this solver
+    (nothing written), 3 stopped early (results up to the last converged step).
+    The result is written into a temporary sibling directory that is renamed to
+    ``out`` at the end (an existing ``out`` is replaced only if it is a result directory).
+    """
+    log = log or (lambda _m: None)
+    out = Path(out)
+    t0 = time.perf_counter()
+    try:
+        result, fields = run_scene(scene, log)
+    except SceneError as err:
+        import sys
+        print(f"error: {err}", file=sys.stderr)
+        return EXIT_INPUT
+    t1 = time.perf_counter()
+    tmp = out.parent / f".{out.name}.partial-{os.getpid()}"
+    try:
+        tmp.mkdir(parents=True, exist_ok=False)
+        result["timings"]["output"] = 0.0
+        results_mod.write(tmp, result, fields if scene["output"]["fields"] else None)
+        result["timings"]["output"] = time.perf_counter() - t1
+        results_mod.write(tmp, result, None)
+        if out.exists():
+            if not (out / "results.json").exists():
+                raise RuntimeError(f"refusing to replace {out}: it is not a result directory")
+            shutil.rmtree(out)
+        tmp.rename(out)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp)
+    log(f"wrote {out}")
+    probes = ", ".join(f"{n}: u = ({p['displacement'][0]:.4e}, {p['displacement'][1]:.4e}, "
+                       f"{p['displacement'][2]:.4e}) m" for n, p in result["probes"].items())
+    print(f"{scene.name}: {result['status']} ({time.perf_counter() - t0:.1f} s, reference "
+          f"solver) -> {out}" + (f"; {probes}" if probes else ""))
+    if result["status"] != STATUS_OK:
+        import sys
+        print(f"stopped: {result['message']}", file=sys.stderr)
+        return EXIT_STOPPED
+    return EXIT_OK
