@@ -159,7 +159,7 @@ SECTIONS: dict[str, list[Key]] = {
     ],
     "solver": [
         Key("rtol", _num, 1e-12, "-", "Newton relative residual tolerance.", check=_positive),
-        Key("atol", _num, -1.0, "N", "Newton absolute tolerance; -1 = 1e-13 mu H L."),
+        Key("atol", _num, -1.0, "N", "Newton absolute tolerance; -1 = 1e-13 max(mu, bulk) H L (L the domain size)."),
         Key("max_iterations", (int,), 25, "-", "Newton iterations per step.",
             check=lambda v: None if v >= 1 else "an integer >= 1"),
         Key("linesearch", (str,), "basic", "-", "SNES line search.",

@@ -30,7 +30,11 @@ STATUS_DIVERGED = "diverged"
 
 @dataclass
 class NewtonOptions:
-    """Newton settings.  ``atol`` [N] defaults to 1e-13 mu H L (the round-off floor is ~1e-15 mu H L)."""
+    """Newton settings.  ``atol`` [N] defaults to 1e-13 max(mu, bulk) H L.
+
+    The round-off floor of the residual was measured at 1e-16..2e-15 max(mu, bulk) H L
+    (patch test, penalised membrane); the default sits well above it and far below any
+    physically meaningful force."""
 
     rtol: float = 1e-12
     atol: float | None = None
@@ -81,12 +85,13 @@ class NewtonSolver:
         L = space.mesh.comm.allreduce(L, op=MPI.MAX)
         atol = self.options.atol
         if atol is None:
-            atol = 1e-13 * model.material.mu * model.H * L
+            stiff = max(model.material.mu, model.material.bulk)
+            atol = 1e-13 * stiff * model.H * L
         snes = PETSc.SNES().create(space.mesh.comm)
         snes.setOptionsPrefix(prefix)
         opts = PETSc.Options()
         for key, val in {"snes_type": "newtonls", "snes_linesearch_type": self.options.linesearch,
-                         "snes_rtol": self.options.rtol, "snes_atol": atol, "snes_stol": 1e-12,
+                         "snes_rtol": self.options.rtol, "snes_atol": atol, "snes_stol": 0.0,
                          "snes_max_it": self.options.max_it, "snes_divergence_tolerance": 1e30,
                          "ksp_type": "preonly", "pc_type": "cholesky",
                          "pc_factor_mat_solver_type": "mumps"}.items():
@@ -154,7 +159,9 @@ class NewtonSolver:
         """One Newton solve from the current state.  Returns (converged, iterations, reason).
 
         The Dirichlet values are imposed on the initial guess first, so the Newton
-        corrections at those DOFs vanish.
+        corrections at those DOFs vanish.  Convergence is on the residual only
+        (``snes_stol = 0``: a small Newton step is not convergence) and a non-finite state
+        or residual norm is a failure.
         """
         arr = self.x.array
         arr[self.bc_local] = self.bc_values
@@ -163,7 +170,7 @@ class NewtonSolver:
         reason = self.snes.getConvergedReason()
         its = self.snes.getIterationNumber()
         self.iterations += its
-        finite = bool(np.isfinite(self.x.array_r).all())
+        finite = bool(np.isfinite(self.x.array_r).all()) and np.isfinite(self.snes.getFunctionNorm())
         self._sync(self.x)
         return reason > 0 and finite, its, reason
 

@@ -1,0 +1,159 @@
+"""The dea-fenicsx command: results on disk, exit codes, no partial output, no NaN, and a
+run does only what its scene asks for (no pyvista without figures; cached forms)."""
+
+import json
+import os
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).parent.parent
+
+
+def _write_scene(path: Path, raw: dict) -> Path:
+    def val(v):
+        if isinstance(v, str):
+            return json.dumps(v)
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, list):
+            return "[" + ", ".join(val(x) for x in v) + "]"
+        return repr(v)
+
+    lines = []
+    for sec, table in raw.items():
+        if isinstance(table, list):
+            for item in table:
+                lines.append(f"[[{sec}]]")
+                lines += [f"{k} = {val(v)}" for k, v in item.items()]
+        else:
+            lines.append(f"[{sec}]")
+            lines += [f"{k} = {val(v)}" for k, v in table.items() if not isinstance(v, list)
+                      or not v or not isinstance(v[0], dict)]
+            for k, v in table.items():
+                if isinstance(v, list) and v and isinstance(v[0], dict):
+                    for item in v:
+                        lines.append(f"[[{sec}.{k}]]")
+                        lines += [f"{kk} = {val(vv)}" for kk, vv in item.items()]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def cli(*args, env=None, code=None):
+    proc = subprocess.run([sys.executable, "-m", "dea_fenicsx.cli", *map(str, args)],
+                          capture_output=True, text=True, cwd=ROOT, timeout=600,
+                          env={**os.environ, "CI": "true", **(env or {})})
+    if code is not None:
+        assert proc.returncode == code, proc.stdout + proc.stderr
+    return proc
+
+
+def _strict_json(path: Path) -> dict:
+    def reject(c):
+        raise ValueError(f"non-finite number {c} in {path}")
+    return json.loads(path.read_text(), parse_constant=reject)
+
+
+@pytest.fixture
+def cantilever(tmp_path):
+    raw = tomllib.loads((ROOT / "demos/scenes/cantilever.toml").read_text())
+    raw["geometry"]["divisions"] = [8, 1]
+    raw["output"] = {"figures": [], "fields": True}
+    return _write_scene(tmp_path / "cantilever.toml", raw)
+
+
+def test_run_writes_results_fields_and_vtx(cantilever, tmp_path):
+    out = tmp_path / "res"
+    cli("run", cantilever, "--out", out, code=0)
+    res = _strict_json(out / "results.json")
+    assert res["format"] == "dea-fenicsx-result" and res["version"] == 1
+    assert res["status"] == "converged"
+    assert len(res["history"]["s"]) == res["steps"] == 10
+    assert res["newton_iterations"] > 10
+    assert res["probes"]["tip"]["displacement"][2] > 5.0
+    assert {"elastic", "electric", "external", "total"} <= set(res["energies"])
+    assert (out / "fields.npz").is_file() and (out / "fields.bp").is_dir()
+    assert not list(tmp_path.glob(".res.partial-*"))
+
+
+def test_second_run_compiles_nothing(cantilever, tmp_path):
+    env = {"XDG_CACHE_HOME": str(tmp_path / "cache")}
+    cli("run", cantilever, "--out", tmp_path / "a", env=env, code=0)
+    files = sorted((tmp_path / "cache").rglob("*"))
+    assert any(f.suffix == ".so" for f in files)
+    cli("run", cantilever, "--out", tmp_path / "b", env=env, code=0)
+    assert sorted((tmp_path / "cache").rglob("*")) == files
+    first = _strict_json(tmp_path / "a/results.json")["timings"]["forms"]
+    second = _strict_json(tmp_path / "b/results.json")["timings"]["forms"]
+    assert second < 0.25 * first
+
+
+def test_no_pyvista_without_figures(cantilever, tmp_path):
+    code = (f"import sys; from dea_fenicsx import cli; "
+            f"rc = cli.main(['run', r'{cantilever}', '--out', r'{tmp_path / 'o'}', '--quiet']); "
+            f"print(rc, 'pyvista' in sys.modules, 'vtk' in sys.modules, "
+            f"'dea_fenicsx.figures' in sys.modules)")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          cwd=ROOT, timeout=600)
+    assert proc.stdout.split()[-4:] == ["0", "False", "False", "False"], proc.stderr
+
+
+def test_bad_scene_exits_2_and_writes_nothing(tmp_path):
+    raw = tomllib.loads((ROOT / "demos/scenes/cantilever.toml").read_text())
+    raw["plate"]["thickness"] = -0.1
+    bad = _write_scene(tmp_path / "bad.toml", raw)
+    out = tmp_path / "out"
+    proc = cli("run", bad, "--out", out, code=2)
+    assert "plate.thickness" in proc.stderr and "positive" in proc.stderr
+    assert not out.exists()
+    proc = cli("run", tmp_path / "missing.toml", code=2)
+    assert "scene file not found" in proc.stderr
+
+
+def test_point_load_not_at_vertex_exits_2(tmp_path):
+    raw = tomllib.loads((ROOT / "demos/scenes/cantilever.toml").read_text())
+    raw["geometry"]["divisions"] = [7, 1]
+    raw["load"][0]["at"] = [5.0, 0.0]  # not a vertex of a 7 x 1 mesh
+    proc = cli("run", _write_scene(tmp_path / "s.toml", raw), "--out", tmp_path / "o", code=2)
+    assert "load[0].at" in proc.stderr and not (tmp_path / "o").exists()
+
+
+def test_instability_exits_3_with_status_and_no_nan(tmp_path):
+    raw = tomllib.loads((ROOT / "demos/scenes/equibiaxial.toml").read_text())
+    raw["voltage"]["value"] = 0.75 * 49020.0  # above pull-in (0.6874 H sqrt(mu/eps))
+    raw["geometry"]["divisions"] = [2, 2]
+    raw["output"] = {"figures": [], "fields": True}
+    out = tmp_path / "emi"
+    proc = cli("run", _write_scene(tmp_path / "emi.toml", raw), "--out", out, code=3)
+    assert "electromechanical instability" in proc.stderr
+    res = _strict_json(out / "results.json")
+    assert res["status"] == "electromechanical_instability"
+    assert 0.68 * 49020 < res["last_converged_voltage"] < 0.6875 * 49020
+
+
+def test_diverging_solve_reports_instead_of_nan(cantilever, tmp_path):
+    raw = tomllib.loads(cantilever.read_text())
+    raw["load"][0]["force"] = [0.0, 0.0, 2.0e8]  # absurd load, no cutting allowed
+    raw["load"][1]["force"] = [0.0, 0.0, 2.0e8]
+    raw["loads"]["steps"] = 1
+    raw["solver"] = {"max_cuts": 1, "max_iterations": 5}
+    out = tmp_path / "div"
+    cli("run", _write_scene(tmp_path / "div.toml", raw), "--out", out, code=3)
+    res = _strict_json(out / "results.json")
+    assert res["status"] == "diverged"
+
+
+@pytest.mark.parametrize("command", [[], ["run"], ["check"], ["keys"], ["crosscheck"]])
+def test_help(command):
+    proc = cli(*command, "--help", code=0)
+    assert "usage: dea-fenicsx" in proc.stdout
+
+
+def test_check_and_keys():
+    proc = cli("check", "demos/scenes/planar_dea.toml", code=0)
+    assert "valid scene" in proc.stdout
+    proc = cli("keys", code=0)
+    assert "`plate.thickness` | m |" in proc.stdout
