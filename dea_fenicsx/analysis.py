@@ -268,8 +268,13 @@ class Outcome:
     probes: dict[str, dict]
     history: dict
     energies: dict
-    electrode_area: float
+    electrode_area: float  # [m^2] on the reference mid-plane
     timings: dict
+
+    @property
+    def electrode_fraction(self) -> float:
+        """Electrode area over design-domain area (the same in frame and reference)."""
+        return self.electrode_area / self.setup.plate_mesh.area()
 
 
 def solve(setup: Setup, log: Callable[[str], None] | None = None,
@@ -317,8 +322,12 @@ def solve(setup: Setup, log: Callable[[str], None] | None = None,
     probes = {n: {"at": list(setup.scene["probe"][i]["at"]), "position": final[i].tolist(),
                   "displacement": (final[i] - baseline["r"][i]).tolist()}
               for i, n in enumerate(names)}
+    newton = dict(solver.timings)
+    newton["linear_solve"] = newton["newton"] - newton["residual"] - newton["tangent"] \
+        - newton["transfer"]
     return Outcome(setup, status, message, results, probes, history, setup.model.energies(),
-                   setup.model.electrode_area(), {"solve": t_solve})
+                   setup.model.electrode_area(),
+                   {"solve": t_solve, **{f"newton_{k}": v for k, v in newton.items()}})
 
 
 def nodal_fields(setup: Setup) -> dict[str, np.ndarray] | None:

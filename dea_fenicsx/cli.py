@@ -63,7 +63,7 @@ def _run(args) -> int:
     tmp = out.parent / f".{out.name}.partial-{os.getpid()}"
     try:
         tmp.mkdir(parents=True, exist_ok=False)
-        _write_outputs(outcome, tmp, log)
+        write_outputs(outcome, tmp, log)
         if out.exists():
             if not (out / "results.json").exists():
                 raise RuntimeError(f"refusing to replace {out}: it is not a result directory")
@@ -82,8 +82,12 @@ def _run(args) -> int:
     return EXIT_OK
 
 
-def _write_outputs(outcome, directory: Path, log) -> None:
-    """results.json, fields.npz, VTX fields and figures into ``directory``."""
+def write_outputs(outcome, directory: Path, log) -> None:
+    """Write results.json, fields.npz, VTX fields and figures of an outcome into ``directory``.
+
+    ``outcome`` is an :class:`analysis.Outcome`; what is written follows the scene's
+    ``output`` section.  The directory must exist.
+    """
     import dolfinx
 
     from . import __version__, analysis, results
@@ -108,7 +112,8 @@ def _write_outputs(outcome, directory: Path, log) -> None:
                  "unknowns": int(space.Q.dofmap.index_map.size_global
                                  * space.Q.dofmap.index_map_bs)},
         "probes": outcome.probes, "history": outcome.history, "energies": outcome.energies,
-        "electrode_area": outcome.electrode_area, "stages": stages,
+        "electrode_area": outcome.electrode_area,
+        "electrode_fraction": outcome.electrode_fraction, "stages": stages,
         "last_converged_voltage": float(setup.model.voltage.value),
         "steps": sum(len(r.steps) for r in outcome.stage_results),
         "newton_iterations": sum(r.newton_iterations for r in outcome.stage_results),

@@ -32,10 +32,11 @@ Each step is solved by :func:`newton` here (the reference solver's hand-derived 
 and tangent, a consistent Dirichlet predictor, sparse LU; by default it iterates to the
 round-off level rather than to the FEniCSx default ``1e-13 mu H L``, so that the
 reference is the tighter of the two; an explicit ``solver.atol`` is honoured).  A failed
-step is halved and the step grows back after a success, the stage stops after
-``solver.max_cuts`` consecutive cuts, and when the voltage was rising the failure is
-classified as an electromechanical instability when the smallest-magnitude eigenvalue of
-the free-DOF tangent has fallen below 5 % of its value at the stage start (as :mod:`solvers` does).
+step is halved and the step grows back after a success; the stage stops when the step
+falls below ``2**-solver.max_cuts`` of the initial one, and a stopped voltage stage is
+classified as an electromechanical instability when Bergan's current stiffness parameter
+S_k = (dPhi^2_k / |dq_k|) / (dPhi^2_1 / |dq_1|) of the last accepted step is below 0.05
+(the policy of :func:`solvers.run_stage`).
 """
 
 from __future__ import annotations
@@ -358,6 +359,11 @@ def energies(setup: _Setup, q: np.ndarray) -> dict[str, float]:
             "total": elastic + electric + external}
 
 
+def _mesh_area(setup: _Setup) -> float:
+    x, y = setup.points[setup.cells, 0], setup.points[setup.cells, 1]
+    return float(0.5 * np.sum(x * np.roll(y, -1, axis=1) - np.roll(x, -1, axis=1) * y))
+
+
 def electrode_area(setup: _Setup) -> float:
     """int_A H_s(phi) dA over the reference mid-plane (same in-plane rule as the forms)."""
     pb = setup.problem
@@ -375,17 +381,6 @@ def _apply(setup: _Setup, voltage: float, load_factor: float) -> None:
     pb.voltage = float(voltage)
     pb.point_forces = [(n, load_factor * f) for n, f in setup.point_loads]
     pb.edge_tractions = [(e, load_factor * t) for e, t in setup.edge_loads]
-
-
-def _smallest_eigenvalue(setup: _Setup, q: np.ndarray, free: np.ndarray) -> float:
-    """Smallest-magnitude eigenvalue of the free-DOF tangent at q (current loads)."""
-    _, _, K = rs.assemble(setup.problem, q, 1.0)
-    Kff = K[free][:, free].tocsc()
-    try:
-        vals = spla.eigsh(Kff, k=1, sigma=0.0, which="LM", return_eigenvectors=False)
-    except (RuntimeError, spla.ArpackError):
-        return float("nan")
-    return float(vals[0])
 
 
 def _solve_linear(A, b):
@@ -487,6 +482,7 @@ class _StageResult:
     newton_iterations: int
     seconds: float
     last_voltage: float
+    stiffness_ratio: float | None = None
 
 
 def _run_stage(setup: _Setup, stage: _Stage, q: np.ndarray, probe, log,
@@ -502,16 +498,16 @@ def _run_stage(setup: _Setup, stage: _Stage, q: np.ndarray, probe, log,
     v0, v1 = stage.voltage
     l0, l1 = stage.load_factor
     rising = v1 > v0
-    q_start = q.copy()
-
     def at(s):
         return v0 + s * (v1 - v0), l0 + s * (l1 - l0), d_start + s * (stage.bc_target - d_start)
 
     ds_max = 1.0 / max(stage.steps, 1)
-    ds, s, cuts, consecutive, its_total, records = ds_max, 0.0, 0, 0, 0, []
-    status, message = STATUS_OK, ""
+    ds_min = ds_max / 2.0 ** stage.max_cuts
+    ds, s, cuts, its_total, records, stiffness = ds_max, 0.0, 0, 0, [], []
+    status, message, ratio = STATUS_OK, "", None
     while s < 1.0 - 1e-14:
         s_try = min(1.0, s + ds)
+        v_prev = at(s)[0]
         v, lf, d_new = at(s_try)
         _apply(setup, v, lf)
         if stage.predictor is not None:
@@ -523,38 +519,37 @@ def _run_stage(setup: _Setup, stage: _Stage, q: np.ndarray, probe, log,
                                 sc["max_iterations"])
         its_total += its
         if ok:
-            q, s, consecutive = q_new, s_try, 0
+            dv2, norm = v * v - v_prev * v_prev, float(np.linalg.norm(q_new - q))
+            if dv2 > 0 and norm > 0:
+                stiffness.append(dv2 / norm)
+            q, s = q_new, s_try
             records.append({"stage": stage.name, "s": s, "voltage": v, "load_factor": lf,
                             "newton_iterations": its, "probes": probe(q)})
             log(f"[{stage.name}] s = {s:.6f}  voltage = {v:.6g} V  Newton its = {its}")
             ds = min(ds_max, 2 * ds)
             continue
-        cuts, consecutive = cuts + 1, consecutive + 1
+        cuts += 1
         log(f"[{stage.name}] step to s = {s_try:.6f} failed; cutting")
         ds /= 2
-        if consecutive > stage.max_cuts:
-            v_last, lf_last, _ = at(s)
-            if rising:
-                _apply(setup, v0, l0)
-                lam_ref = _smallest_eigenvalue(setup, q_start, free)
-                _apply(setup, v_last, lf_last)
-                lam = _smallest_eigenvalue(setup, q, free)
-                ratio = lam / lam_ref if lam_ref else float("nan")
-                if np.isfinite(ratio) and abs(ratio) < instability_ratio:
+        if ds < ds_min:
+            v_last = at(s)[0]
+            if rising and len(stiffness) >= 2:
+                ratio = stiffness[-1] / stiffness[0]
+                if ratio < instability_ratio:
                     status = STATUS_EMI
                     message = (f"electromechanical instability (limit point) above "
-                               f"{v_last:.6g} V: the smallest tangent eigenvalue fell to "
-                               f"{ratio:.2e} of its initial value")
+                               f"{v_last:.6g} V: the current stiffness parameter fell to "
+                               f"{ratio:.2e}")
             if status == STATUS_OK:
                 status = STATUS_DIVERGED
                 message = (f"Newton failed to converge beyond s = {s:.6g} "
-                           f"(voltage {v_last:.6g} V) after {consecutive} step cuts")
+                           f"(voltage {v_last:.6g} V) with steps down to {ds_min:.2e}")
             log(f"[{stage.name}] {message}")
             break
     v_last, lf_last, _ = at(s)
     _apply(setup, v_last, lf_last)   # the problem holds the loads of the returned state
     return q, _StageResult(status, message or "converged", records, cuts, its_total,
-                           time.perf_counter() - t0, v_last)
+                           time.perf_counter() - t0, v_last, ratio)
 
 
 # ---------------------------------------------------------------------------
@@ -636,7 +631,8 @@ def run_scene(scene: Scene, log: Callable[[str], None] | None = None):
         "mesh": {"cells": int(len(setup.cells)), "vertices": int(len(setup.points)),
                  "unknowns": int(setup.problem.num_dofs)},
         "probes": probes, "history": history, "energies": energies(setup, q),
-        "electrode_area": electrode_area(setup), "stages": stages,
+        "electrode_area": electrode_area(setup),
+        "electrode_fraction": electrode_area(setup) / _mesh_area(setup), "stages": stages,
         "last_converged_voltage": float(setup.problem.voltage),
         "steps": sum(len(r.steps) for r in stage_results),
         "newton_iterations": sum(r.newton_iterations for r in stage_results),

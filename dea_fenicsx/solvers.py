@@ -73,6 +73,9 @@ class NewtonSolver:
         self.Kb = fp.create_matrix(model.tangent_form)
         self.R = self.x.duplicate()
         self.iterations = 0
+        # wall-clock seconds: residual assembly, tangent assembly (K_b), T^T K_b T, and the
+        # whole Newton solves (the rest of which is the MUMPS factorization and solve)
+        self.timings = {"residual": 0.0, "tangent": 0.0, "transfer": 0.0, "newton": 0.0}
         self._assemble_tangent_form()
         self.K = space.restrict_matrix(self.Kb)
         diag = self.K.getDiagonal()
@@ -117,12 +120,14 @@ class NewtonSolver:
         import dolfinx.fem.petsc as fp
         from petsc4py import PETSc
 
+        t0 = time.perf_counter()
         self._sync(x)
         with self.Rb.localForm() as loc:
             loc.set(0.0)
         fp.assemble_vector(self.Rb, self.model.residual_form)
         self.Rb.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         self.model.space.restrict_vector(self.Rb, F)
+        self.timings["residual"] += time.perf_counter() - t0
         F.axpy(-float(self.model.load_factor.value), self.model.point_force)
         arr = F.array
         arr[self.bc_local] = self.bc_scale * (x.array_r[self.bc_local] - self.bc_values)
@@ -135,10 +140,14 @@ class NewtonSolver:
         self.Kb.assemble()
 
     def _tangent(self, _snes, x, J, _P) -> None:
+        t0 = time.perf_counter()
         self._sync(x)
         self._assemble_tangent_form()
+        t1 = time.perf_counter()
         self.model.space.restrict_matrix(self.Kb, J)
         J.zeroRowsColumns(self.bc_global, diag=self.bc_scale)
+        self.timings["tangent"] += t1 - t0
+        self.timings["transfer"] += time.perf_counter() - t1
 
     # -- public ---------------------------------------------------------------------------
     def set_bc_values(self, values: np.ndarray) -> None:
@@ -166,7 +175,9 @@ class NewtonSolver:
         arr = self.x.array
         arr[self.bc_local] = self.bc_values
         self.model.space.q.x.scatter_forward()
+        t0 = time.perf_counter()
         self.snes.solve(None, self.x)
+        self.timings["newton"] += time.perf_counter() - t0
         reason = self.snes.getConvergedReason()
         its = self.snes.getIterationNumber()
         self.iterations += its

@@ -47,7 +47,7 @@ def _fenicsx_result(sc, out: Path):
     setup = analysis.build(sc)
     outcome = analysis.solve(setup)
     out.mkdir(parents=True)
-    cli._write_outputs(outcome, out, lambda _m: None)
+    cli.write_outputs(outcome, out, lambda _m: None)
     return results.read(out)
 
 
