@@ -30,7 +30,7 @@ Stages (each only if the scene asks for it), as in :mod:`analysis`:
 
 Each step is solved by :func:`newton` here (the reference solver's hand-derived residual
 and tangent, a consistent Dirichlet predictor, sparse LU; by default it iterates to the
-round-off level rather than to the FEniCSx default ``1e-13 mu H L``, so that the
+round-off level rather than to the FEniCSx default ``1e-13 max(mu, bulk) H L``, so the
 reference is the tighter of the two; an explicit ``solver.atol`` is honoured).  A failed
 step is halved and the step grows back after a success; the stage stops when the step
 falls below ``2**-solver.max_cuts`` of the initial one, and a stopped voltage stage is
