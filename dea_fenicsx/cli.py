@@ -38,7 +38,13 @@ def _run(args) -> int:
         print(f"error: {err}", file=sys.stderr)
         return EXIT_INPUT
     out = Path(args.out) if args.out else Path("results") / scene.name
-    verbose = args.verbose or (_interactive() and not args.quiet)
+    if out.exists() and not (out / "results.json").is_file():
+        print(f"error: --out {out} exists and is not a result directory; refusing to replace it",
+              file=sys.stderr)
+        return EXIT_INPUT
+    from mpi4py import MPI
+
+    verbose = (args.verbose or (_interactive() and not args.quiet)) and MPI.COMM_WORLD.rank == 0
     log = _printer(verbose)
     newton_log = ((lambda it, norm: log(f"    Newton {it:2d}  |R| = {norm:.3e}"))
                   if args.verbose else None)
@@ -60,18 +66,26 @@ def _run(args) -> int:
         print(f"error: {err}", file=sys.stderr)
         return EXIT_INPUT
     outcome = analysis.solve(setup, log, newton_log)
-    tmp = out.parent / f".{out.name}.partial-{os.getpid()}"
+    from mpi4py import MPI
+
+    comm = MPI.COMM_WORLD
+    tmp = comm.bcast(out.parent / f".{out.name}.partial-{os.getpid()}" if comm.rank == 0
+                     else None)
     try:
-        tmp.mkdir(parents=True, exist_ok=False)
+        if comm.rank == 0:
+            tmp.mkdir(parents=True, exist_ok=False)
+        comm.barrier()
         write_outputs(outcome, tmp, log)
-        if out.exists():
-            if not (out / "results.json").exists():
-                raise RuntimeError(f"refusing to replace {out}: it is not a result directory")
-            shutil.rmtree(out)
-        tmp.rename(out)
+        comm.barrier()
+        if comm.rank == 0:
+            if out.exists():
+                shutil.rmtree(out)
+            tmp.rename(out)
     finally:
-        if tmp.exists():
+        if comm.rank == 0 and tmp.exists():
             shutil.rmtree(tmp)
+    if comm.rank != 0:
+        return EXIT_OK if outcome.status == "converged" else EXIT_STOPPED
     probes = ", ".join(f"{n}: u = ({p['displacement'][0]:.4e}, {p['displacement'][1]:.4e}, "
                        f"{p['displacement'][2]:.4e}) m" for n, p in outcome.probes.items())
     print(f"{scene.name}: {outcome.status} ({time.perf_counter() - t0:.1f} s) -> {out}"

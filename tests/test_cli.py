@@ -157,3 +157,22 @@ def test_check_and_keys():
     assert "valid scene" in proc.stdout
     proc = cli("keys", code=0)
     assert "`plate.thickness` | m |" in proc.stdout
+
+
+@pytest.mark.mpi
+def test_two_processes_agree_with_one(tmp_path):
+    """Parallel correctness: the planar DEA (prestretch, partial electrode) on 2 MPI ranks
+    gives the serial result to round-off, fields matched by coordinates."""
+    raw = tomllib.loads((ROOT / "demos/scenes/planar_dea.toml").read_text())
+    raw["geometry"]["divisions"] = [8, 8]
+    raw["voltage"]["steps"] = 4
+    raw["output"] = {"figures": [], "fields": True}
+    sc = _write_scene(tmp_path / "p.toml", raw)
+    cli("run", sc, "--out", tmp_path / "serial", code=0)
+    mpiexec = Path(sys.executable).parent / "mpiexec"
+    proc = subprocess.run([str(mpiexec), "-n", "2", sys.executable, "-m", "dea_fenicsx.cli", "run",
+                           str(sc), "--out", str(tmp_path / "mpi")], capture_output=True,
+                          text=True, cwd=ROOT, timeout=600, env={**os.environ, "CI": "true"})
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    proc = cli("crosscheck", tmp_path / "serial", tmp_path / "mpi", "--rtol", "1e-10", code=0)
+    assert "field.displacement" in proc.stdout
