@@ -59,7 +59,7 @@ from .scene import EPS0, Scene, SceneError
 
 SOLVER_NAME = "dea-fenicsx-reference"
 EXIT_OK, EXIT_INPUT, EXIT_STOPPED = 0, 2, 3
-STATUS_OK, STATUS_EMI, STATUS_DIVERGED = "converged", "electromechanical_instability", "diverged"
+from .stepping import INSTABILITY_RATIO, STATUS_OK, classify_stop
 _FIELDS = {"r": 0, "r_x": 1, "r_y": 2, "r_z": 3}
 
 
@@ -486,7 +486,7 @@ class _StageResult:
 
 
 def _run_stage(setup: _Setup, stage: _Stage, q: np.ndarray, probe, log,
-               instability_ratio: float = 0.05):
+               instability_ratio: float = INSTABILITY_RATIO):
     """One stage with step cutting (policy of ``solvers.run_stage``); returns (q, result)."""
     t0 = time.perf_counter()
     sc = setup.scene["solver"]
@@ -532,18 +532,8 @@ def _run_stage(setup: _Setup, stage: _Stage, q: np.ndarray, probe, log,
         log(f"[{stage.name}] step to s = {s_try:.6f} failed; cutting")
         ds /= 2
         if ds < ds_min:
-            v_last = at(s)[0]
-            if rising and len(stiffness) >= 2:
-                ratio = stiffness[-1] / stiffness[0]
-                if ratio < instability_ratio:
-                    status = STATUS_EMI
-                    message = (f"electromechanical instability (limit point) above "
-                               f"{v_last:.6g} V: the current stiffness parameter fell to "
-                               f"{ratio:.2e}")
-            if status == STATUS_OK:
-                status = STATUS_DIVERGED
-                message = (f"Newton failed to converge beyond s = {s:.6g} "
-                           f"(voltage {v_last:.6g} V) with steps down to {ds_min:.2e}")
+            status, message, ratio = classify_stop(rising, stiffness, at(s)[0], s, ds_min,
+                                                   instability_ratio)
             log(f"[{stage.name}] {message}")
             break
     v_last, lf_last, _ = at(s)

@@ -23,9 +23,8 @@ import numpy as np
 
 from .model import PlateModel
 
-STATUS_OK = "converged"
-STATUS_EMI = "electromechanical_instability"
-STATUS_DIVERGED = "diverged"
+from .stepping import (  # noqa: F401  (statuses re-exported for callers)
+    INSTABILITY_RATIO, STATUS_DIVERGED, STATUS_EMI, STATUS_OK, classify_stop)
 
 
 @dataclass
@@ -277,7 +276,7 @@ class StageResult:
 
 def run_stage(solver: NewtonSolver, stage: Stage, probe: Callable[[], dict] | None = None,
               log: Callable[[str], None] | None = None,
-              instability_ratio: float = 0.05) -> StageResult:
+              instability_ratio: float = INSTABILITY_RATIO) -> StageResult:
     """Run one stage with adaptive step cutting.
 
     Steps start at ``1/stage.steps``; a failed step is rolled back and halved, a
@@ -347,18 +346,8 @@ def run_stage(solver: NewtonSolver, stage: Stage, probe: Callable[[], dict] | No
         log(f"[{stage.name}] step to s = {s_try:.6f} failed (SNES reason {reason}); cutting")
         ds /= 2
         if ds < ds_min:
-            v_last = v0 + s * (v1 - v0)
-            if v1 > v0 and len(stiffness) >= 2:
-                ratio = stiffness[-1] / stiffness[0]
-                if ratio < instability_ratio:
-                    status = STATUS_EMI
-                    message = (f"electromechanical instability (limit point) above "
-                               f"{v_last:.6g} V: the current stiffness parameter fell to "
-                               f"{ratio:.2e}")
-            if status == STATUS_OK:
-                status = STATUS_DIVERGED
-                message = (f"Newton failed to converge beyond s = {s:.6g} "
-                           f"(voltage {v_last:.6g} V) with steps down to {ds_min:.2e}")
+            status, message, ratio = classify_stop(v1 > v0, stiffness, v0 + s * (v1 - v0), s,
+                                                   ds_min, instability_ratio)
             log(f"[{stage.name}] {message}")
             break
     q_saved.destroy()

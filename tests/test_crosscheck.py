@@ -57,7 +57,7 @@ def _assert_agree(a, b, rtol=RTOL):
     bad = [r for r in rows if not r["ok"]]
     assert not bad, crosscheck.format_table(bad)
     assert all(r["status"] != "SKIP" for r in rows), crosscheck.format_table(rows)
-    (ra, fa), (rb, fb) = a, b
+    (ra, _), (rb, _) = a, b
     ua = np.array([p["displacement"] for p in ra["probes"].values()])
     ub = np.array([rb["probes"][n]["displacement"] for n in ra["probes"]])
     assert np.abs(ua - ub).max() <= rtol * np.abs(ua).max()
