@@ -41,6 +41,7 @@ class Setup:
     probes: dict[str, tuple[float, float]]  # name -> reference point
     scale: float  # frame coordinates = scale * reference coordinates
     A_pre: np.ndarray  # homogeneous prestretch map
+    newton_options: object = None
     timings: dict = field(default_factory=dict)
 
 
@@ -213,7 +214,8 @@ def build(scene: Scene, log: Callable[[str], None] | None = None) -> Setup:
     model = model_mod.PlateModel(
         space, H, material, quadrature_degree=plate["quadrature_degree"],
         thickness_points=plate["thickness_points"],
-        electrode="full" if el["type"] == "full" else "levelset",
+        electrode="levelset" if el["type"] != "full" or
+        scene["scene"]["analysis"] == "optimize" else "full",
         heaviside_width=width, heaviside_floor=el["heaviside_floor"],
         edge_loads=edge_loads, point_loads=point_loads)
     t2 = time.perf_counter()
@@ -254,7 +256,11 @@ def build(scene: Scene, log: Callable[[str], None] | None = None) -> Setup:
         space.evaluate(np.array(list(probes.values())))  # raises if a probe is outside
     timings = {"mesh": t1 - t0, "forms": t2 - t1, "setup": time.perf_counter() - t0}
     log(f"mesh: {pm.num_cells} {pm.cell_type} cells, {space.Q.dofmap.index_map.size_global * space.Q.dofmap.index_map_bs} unknowns ({plate['variant']})")
-    return Setup(scene, pm, msh, space, model, bc_dofs, stages, probes, lam_p, A_pre, timings)
+    sc = scene["solver"]
+    opts = solvers.NewtonOptions(rtol=sc["rtol"], atol=None if sc["atol"] <= 0 else sc["atol"],
+                                 max_it=sc["max_iterations"], linesearch=sc["linesearch"])
+    return Setup(scene, pm, msh, space, model, bc_dofs, stages, probes, lam_p, A_pre, opts,
+                 timings)
 
 
 @dataclass
@@ -283,10 +289,9 @@ def solve(setup: Setup, log: Callable[[str], None] | None = None,
     from . import solvers
 
     log = log or (lambda _m: None)
-    sc = setup.scene["solver"]
-    opts = solvers.NewtonOptions(rtol=sc["rtol"], atol=None if sc["atol"] <= 0 else sc["atol"],
-                                 max_it=sc["max_iterations"], linesearch=sc["linesearch"],
-                                 monitor=newton_log)
+    import dataclasses
+
+    opts = dataclasses.replace(setup.newton_options, monitor=newton_log)
     t0 = time.perf_counter()
     solver = solvers.NewtonSolver(setup.model, setup.bc_dofs, opts)
     names = list(setup.probes)

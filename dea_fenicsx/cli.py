@@ -15,6 +15,9 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+from mpi4py import MPI
+
 EXIT_OK, EXIT_ERROR, EXIT_INPUT, EXIT_STOPPED = 0, 1, 2, 3
 
 
@@ -42,8 +45,6 @@ def _run(args) -> int:
         print(f"error: --out {out} exists and is not a result directory; refusing to replace it",
               file=sys.stderr)
         return EXIT_INPUT
-    from mpi4py import MPI
-
     verbose = (args.verbose or (_interactive() and not args.quiet)) and MPI.COMM_WORLD.rank == 0
     log = _printer(verbose)
     newton_log = ((lambda it, norm: log(f"    Newton {it:2d}  |R| = {norm:.3e}"))
@@ -65,9 +66,9 @@ def _run(args) -> int:
     except scene_mod.SceneError as err:
         print(f"error: {err}", file=sys.stderr)
         return EXIT_INPUT
+    if scene["scene"]["analysis"] == "optimize":
+        return _optimize(setup, out, log, args.resume, t0)
     outcome = analysis.solve(setup, log, newton_log)
-    from mpi4py import MPI
-
     comm = MPI.COMM_WORLD
     tmp = comm.bcast(out.parent / f".{out.name}.partial-{os.getpid()}" if comm.rank == 0
                      else None)
@@ -96,7 +97,79 @@ def _run(args) -> int:
     return EXIT_OK
 
 
-def write_outputs(outcome, directory: Path, log) -> None:
+def _optimize(setup, out: Path, log, resume: bool, t0: float) -> int:
+    """Run an electrode optimization; checkpoints in ``.<out>.partial/``, renamed at the end."""
+    from mpi4py import MPI
+
+    from . import analysis, optimizer
+
+    comm = MPI.COMM_WORLD
+    work = out.parent / f".{out.name}.partial"
+    opt = optimizer.Optimizer(setup, log)
+    if comm.rank == 0:
+        if work.exists() and not resume:
+            shutil.rmtree(work)
+        work.mkdir(parents=True, exist_ok=True)
+    comm.barrier()
+    checkpoint = work / "checkpoint.npz"
+    if resume and opt.load(checkpoint):
+        log(f"resuming from {work} at iteration {opt.iteration}")
+    reason = opt.run(checkpoint)
+    opt.set_design(opt.alpha)
+    outcome = analysis.solve(setup, log)  # the optimized design, from the reference state
+    h = opt.history
+    extra = {"optimization": {
+        "stop": reason, "iterations": len(h.objective), "method": opt.opt["method"],
+        "objective": opt.opt["objective"], "probes": opt.opt["probes"],
+        "history": h.__dict__, "final_objective": h.objective[-1] if h.objective else None,
+        "final_volume_fraction": outcome.electrode_fraction}}
+    comm.barrier()
+    if comm.rank == 0:
+        for f in work.glob("checkpoint.*"):
+            f.unlink()
+    write_outputs(outcome, work, log, extra)
+    if comm.rank == 0:
+        np.savez(work / "design.npz", knots=opt.rbf.knots, alpha=opt.alpha,
+                 alpha_initial=opt.alpha0, shape_parameter=opt.rbf.c,
+                 heaviside_width=setup.model.heaviside_width,
+                 heaviside_floor=setup.model.heaviside_floor)
+        _optimization_figures(opt, work, setup.scene["output"]["figures"])
+        if out.exists():
+            shutil.rmtree(out)
+        work.rename(out)
+    comm.barrier()
+    if comm.rank == 0:
+        J = h.objective[-1] if h.objective else float("nan")
+        print(f"{setup.scene.name}: optimization {reason} after {len(h.objective)} iterations "
+              f"({time.perf_counter() - t0:.1f} s) -> {out}; objective {J:.6e}, "
+              f"electrode fraction {outcome.electrode_fraction:.4f}")
+    return EXIT_OK if outcome.status == "converged" else EXIT_STOPPED
+
+
+def _optimization_figures(opt, directory: Path, which) -> None:
+    if not which:
+        return
+    from . import electrode, figures
+
+    pm, lam = opt.setup.plate_mesh, opt.setup.scale
+    frame = pm.points * lam
+    model = opt.setup.model
+    basis = opt.rbf.basis(frame)
+    probes = {n: (x * lam, y * lam) for n, (x, y) in opt.setup.probes.items()}
+    ind0 = electrode.heaviside_np(basis @ opt.alpha0, model.heaviside_width, model.heaviside_floor)
+    figures.electrode_layout(frame, pm.cells, ind0, directory / "electrode_initial.png",
+                             title="initial electrode", probes=probes)
+    it = np.arange(len(opt.history.objective))
+    figures.line_plot(directory / "history_objective.png",
+                      [("objective", it, opt.history.objective)], xlabel="iteration",
+                      ylabel="objective [m]", title="objective history")
+    figures.line_plot(directory / "history_volume.png",
+                      [("electrode fraction", it, opt.history.volume_fraction)],
+                      xlabel="iteration", ylabel="electrode area fraction",
+                      title="volume history")
+
+
+def write_outputs(outcome, directory: Path, log, extra: dict | None = None) -> None:
     """Write results.json, fields.npz, VTX fields and figures of an outcome into ``directory``.
 
     ``outcome`` is an :class:`analysis.Outcome`; what is written follows the scene's
@@ -132,6 +205,7 @@ def write_outputs(outcome, directory: Path, log) -> None:
         "steps": sum(len(r.steps) for r in outcome.stage_results),
         "newton_iterations": sum(r.newton_iterations for r in outcome.stage_results),
         "timings": {**setup.timings, **outcome.timings},
+        **(extra or {}),
     }
     if setup.mesh.comm.rank == 0:
         results.write(directory, result, fields if sc["output"]["fields"] else None)
@@ -225,6 +299,9 @@ def main(argv=None) -> int:
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.add_argument("--verbose", action="store_true", help="progress and Newton iterations")
     p.add_argument("--no-figures", action="store_true", help="skip the figures (no pyvista)")
+    p.add_argument("--resume", action="store_true",
+                   help="optimization: continue from the checkpoint of an interrupted run "
+                   "(.<out>.partial/) instead of starting again")
     p.add_argument("--solver", choices=("fenicsx", "reference"), default="fenicsx",
                    help="fenicsx (default) or the independent NumPy reference solver "
                    "(static ANCF scenes; writes the same result format)")

@@ -120,3 +120,74 @@ def level_set_from_expression(expr: str, x: np.ndarray, y: np.ndarray) -> np.nda
         raise ValueError(f"level-set expression '{expr}': '{ast.unparse(node)}' is not allowed")
 
     return np.broadcast_to(ev(tree), np.shape(x)).astype(float)
+
+
+class RBFLevelSet:
+    """MultiQuadric RBF parameterization :math:`\\varphi(x) = \\sum_i \\alpha_i g_i(x)`.
+
+    :math:`g_i(x) = \\sqrt{|x - x_i|^2 + c^2}` with knots :math:`x_i` on a regular grid of
+    the design domain and shape parameter :math:`c` [m].  ``G`` is the collocation matrix
+    :math:`G_{ij} = g_j(x_i)`; the coefficients of a level set given at the knots are
+    :math:`\\alpha = G^{-1}\\varphi(x_k)`.  Evaluation anywhere is a dense matrix product
+    (the knot grid is kept coarse enough for that: a few thousand knots at most).
+    """
+
+    def __init__(self, box, divisions, c: float):
+        xmin, ymin, xmax, ymax = box
+        nx, ny = divisions
+        gx, gy = np.meshgrid(np.linspace(xmin, xmax, nx + 1), np.linspace(ymin, ymax, ny + 1))
+        self.knots = np.column_stack([gx.ravel(), gy.ravel()])
+        self.c = float(c)
+        self.spacing = min((xmax - xmin) / nx, (ymax - ymin) / ny)
+        self.G = self.basis(self.knots)
+        self._lu = None
+
+    def basis(self, points: np.ndarray) -> np.ndarray:
+        """:math:`g_j(p_k)` for points ``(n, 2)``: an (n, N) matrix."""
+        d2 = ((points[:, None, :] - self.knots[None, :, :]) ** 2).sum(-1)
+        return np.sqrt(d2 + self.c**2)
+
+    def gradient_basis(self, points: np.ndarray) -> np.ndarray:
+        """:math:`\\nabla g_j(p_k) = (p_k - x_j)/g_j(p_k)`: an (n, N, 2) array."""
+        diff = points[:, None, :] - self.knots[None, :, :]
+        return diff / np.sqrt((diff**2).sum(-1) + self.c**2)[..., None]
+
+    def solve_collocation(self, rhs: np.ndarray) -> np.ndarray:
+        """:math:`G^{-1} b` (LU of G kept)."""
+        import scipy.linalg as sla
+
+        if self._lu is None:
+            self._lu = sla.lu_factor(self.G)
+        return sla.lu_solve(self._lu, rhs)
+
+    def fit(self, values_at_knots: np.ndarray) -> np.ndarray:
+        """Coefficients interpolating the given knot values."""
+        return self.solve_collocation(values_at_knots)
+
+    def hamilton_jacobi_rate(self, alpha: np.ndarray, vn_at_knots: np.ndarray) -> np.ndarray:
+        """:math:`\\dot\\alpha = G^{-1} B`, :math:`B_i = V_n(x_i)\\,|\\nabla\\varphi(x_i)|`.
+
+        The Hamilton-Jacobi equation :math:`\\partial_t\\varphi = V_n|\\nabla\\varphi|`
+        (:math:`\\varphi > 0` on the electrode; :math:`V_n > 0` grows it) collocated at the
+        knots (method of lines).
+        """
+        if not hasattr(self, "_dG"):
+            self._dG = self.gradient_basis(self.knots)
+        grad = np.einsum("kjd,j->kd", self._dG, alpha)
+        return self.solve_collocation(vn_at_knots * np.linalg.norm(grad, axis=1))
+
+
+def hole_array(box, counts, radius: float) -> list[dict]:
+    """Shapes of a full electrode with a symmetric array of circular holes.
+
+    ``counts`` = (nx, ny) holes centred in a regular grid of the box; ``radius`` [m].
+    """
+    xmin, ymin, xmax, ymax = box
+    nx, ny = counts
+    shapes = [{"type": "full", "mode": "add"}]
+    for i in range(nx):
+        for j in range(ny):
+            cx = xmin + (i + 0.5) * (xmax - xmin) / nx
+            cy = ymin + (j + 0.5) * (ymax - ymin) / ny
+            shapes.append({"type": "circle", "center": [cx, cy], "radius": radius, "mode": "remove"})
+    return shapes

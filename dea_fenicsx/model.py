@@ -114,7 +114,7 @@ class PlateModel:
         v = ufl.TestFunction(self.space.W)
         du = ufl.TrialFunction(self.space.W)
         R = ufl.derivative(Pi, self.space.w, v)
-        self._Pi_ufl, self._R_ufl = Pi, R
+        self._Pi_ufl, self._R_ufl, self._W_es_ufl = Pi, R, W_es
         self.residual_form = fem.form(R)
         self.tangent_form = fem.form(ufl.derivative(R, self.space.w, du))
         self.energy_forms = {"elastic": fem.form(W_el * dx),

@@ -73,7 +73,9 @@ SECTIONS: dict[str, list[Key]] = {
     "scene": [
         Key("name", (str,), REQUIRED, "-", "Scene name (used in result files)."),
         Key("description", (str,), "", "-", "Free text."),
-        Key("analysis", (str,), "static", "-", "What to run.", choices=("static",)),
+        Key("analysis", (str,), "static", "-",
+            "What to run: a static analysis, or the electrode optimization ([optimization], "
+            "[levelset]).", choices=("static", "optimize")),
     ],
     "geometry": [
         Key("type", (str,), "rectangle", "-",
@@ -166,6 +168,46 @@ SECTIONS: dict[str, list[Key]] = {
             choices=("basic", "bt", "l2", "cp")),
         Key("max_cuts", (int,), 14, "-", "Consecutive step halvings before the stage stops.",
             check=lambda v: None if v >= 0 else "an integer >= 0"),
+    ],
+    "optimization": [
+        Key("objective", (str,), "probe_displacement", "-",
+            "Displacement of a probe along 'direction', or the distance between two probes.",
+            choices=("probe_displacement", "probe_distance")),
+        Key("probes", (list,), ["O"], "-", "Probe name(s) of the objective (1 or 2)."),
+        Key("direction", (list,), [1.0, 0.0, 0.0], "-", "Unit direction of the displacement.",
+            check=_triple),
+        Key("maximize", (bool,), True, "-", "Maximize (true) or minimize the objective."),
+        Key("volume_fraction", _num, 0.5, "-",
+            "Upper bound f of the electrode area fraction; <= 0: no volume constraint."),
+        Key("method", (str,), "hamilton_jacobi", "-",
+            "Update: the paper's normal-velocity / RBF-coefficient ODE, or MMA (mmapy).",
+            choices=("hamilton_jacobi", "mma")),
+        Key("max_iterations", (int,), 150, "-", "Optimization iterations.",
+            check=lambda v: None if v >= 1 else "an integer >= 1"),
+        Key("step", _num, 0.5, "-", "HJ: time step tau in units of the knot spacing (CFL).",
+            check=_positive),
+        Key("volume_step", _num, 0.02, "-",
+            "HJ: largest change of the electrode fraction per iteration.", check=_positive),
+        Key("mma_move", _num, 0.1, "-", "MMA: move limit (fraction of the variable range).",
+            check=_positive),
+        Key("tolerance", _num, 1e-4, "-",
+            "Stop when the objective changed by less than this (relative) over 'window' "
+            "iterations and the volume bound holds.", check=_positive),
+        Key("window", (int,), 5, "-", "Iterations of the convergence test.",
+            check=lambda v: None if v >= 1 else "an integer >= 1"),
+        Key("volume_tolerance", _num, 1e-3, "-", "Allowed excess of the electrode fraction.",
+            check=_positive),
+    ],
+    "levelset": [
+        Key("knots", (list,), [20, 20], "-", "MQ-RBF knot grid: intervals along x and y.",
+            check=_int_pair),
+        Key("shape_parameter", _num, -1.0, "m", "MQ shape parameter c; -1 = the knot spacing."),
+        Key("initial", (str,), "holes", "-",
+            "Initial design: a full electrode with a symmetric array of circular holes, or "
+            "the [electrode] shapes.", choices=("holes", "electrode")),
+        Key("holes", (list,), [4, 4], "-", "Holes along x and y (initial = 'holes').",
+            check=_int_pair),
+        Key("hole_radius", _num, 1e-3, "m", "Radius of the initial holes.", check=_positive),
     ],
     "output": [
         Key("fields", (bool,), True, "-", "Write VTX fields (ParaView) and fields.npz."),
@@ -432,6 +474,22 @@ def _check_consistency(data: dict, path: Path | None) -> Path | None:
         inside(p["at"], f"probe[{i}].at")
     if data["prestretch"]["mode"] != "none" and data["prestretch"]["stretch"] == 1.0:
         raise SceneError("prestretch.stretch: a prestretch mode needs a stretch != 1")
+    if data["scene"]["analysis"] == "optimize":
+        o = data["optimization"]
+        need = 1 if o["objective"] == "probe_displacement" else 2
+        if len(o["probes"]) != need or not all(isinstance(p, str) for p in o["probes"]):
+            raise SceneError(f"optimization.probes: expected {need} probe name(s) for "
+                             f"'{o['objective']}', got {o['probes']}")
+        for p in o["probes"]:
+            if p not in names:
+                raise SceneError(f"optimization.probes: no probe named '{p}' (probes: {names})")
+        if data["electrode"]["type"] == "expression":
+            raise SceneError("electrode.type: an optimization starts from shapes or holes, "
+                             "not an expression")
+        if data["levelset"]["initial"] == "electrode" and data["electrode"]["type"] != "shapes":
+            raise SceneError("levelset.initial: 'electrode' needs electrode.type = 'shapes'")
+        if data["voltage"]["value"] == 0.0:
+            raise SceneError("voltage.value: an electrode optimization needs a voltage")
     if not data["bc"]:
         raise SceneError("bc: at least one boundary condition is needed to remove rigid motions")
     return mesh_path

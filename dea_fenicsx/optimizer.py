@@ -1,0 +1,352 @@
+"""Electrode topology optimization: MQ-RBF level set, adjoint gradients, HJ or MMA update.
+
+One iteration (the top88 shape: solve, sensitivities, update, convergence check)::
+
+    phi_v = E alpha                       level set at the mesh vertices (E: RBF matrix)
+    solve R(q; phi) = 0                   warm-started from the last design's state
+    J, dJ/dq; K lam = dJ/dq               adjoint with the Newton factorization
+    dJ/dphi_v, e_lam, V, dV/dphi_v        the same forms (adjoint.Sensitivity)
+    update alpha                          'hamilton_jacobi' or 'mma'
+
+``hamilton_jacobi`` (the paper's scheme): the normal velocity
+:math:`V_n = -\\hat e_\\lambda - \\ell` with the work density normalised by its maximum,
+the Hamilton-Jacobi equation reduced to :math:`\\dot\\alpha = G^{-1} B(\\alpha)`,
+:math:`B_i = V_n(x_i)|\\nabla\\varphi(x_i)|`, one forward-Euler step
+:math:`\\Delta t = \\tau h_{knots}`, and the volume multiplier :math:`\\ell` by bisection so
+that the electrode fraction moves towards its bound by at most ``volume_step`` per
+iteration.  ``mma``: the method of moving asymptotes (``mmapy``) on the coefficients
+with the chain rule :math:`dJ/d\\alpha = E^T dJ/d\\varphi_v`.
+
+Every iteration is logged and checkpointed (coefficients, history, MMA state and the
+converged state), so a killed run resumes where it stopped and gives the same answer.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import adjoint, electrode, solvers
+from . import scene as scene_mod
+
+
+@dataclass
+class History:
+    """Per-iteration log."""
+
+    objective: list = field(default_factory=list)
+    volume_fraction: list = field(default_factory=list)
+    step: list = field(default_factory=list)
+    multiplier: list = field(default_factory=list)
+    newton_iterations: list = field(default_factory=list)
+    t_solve: list = field(default_factory=list)
+    t_adjoint: list = field(default_factory=list)
+    t_update: list = field(default_factory=list)
+
+
+class Optimizer:
+    """Electrode optimization of a built static setup (``analysis.build``).
+
+    Args:
+        setup: a built scene with ``analysis = 'optimize'``.
+        log: progress printer.
+    """
+
+    def __init__(self, setup, log=None):
+        from mpi4py import MPI
+
+        self.setup, self.log = setup, (log or (lambda _m: None))
+        self.comm = setup.mesh.comm
+        sc = setup.scene
+        self.opt, ls = sc["optimization"], sc["levelset"]
+        model = setup.model
+        lam = setup.scale
+        box = scene_mod.domain_box(sc.data, sc.mesh_path)
+        c = ls["shape_parameter"]
+        div = ls["knots"]
+        spacing = min((box[2] - box[0]) / div[0], (box[3] - box[1]) / div[1])
+        self.rbf = electrode.RBFLevelSet(box, div, c if c > 0 else spacing)
+        V = model.V_phi
+        self.n_owned = V.dofmap.index_map.size_local
+        self.vertices = V.tabulate_dof_coordinates()[: self.n_owned, :2] * lam  # frame coords
+        self.E = self.rbf.basis(self.vertices)
+        all_vertices = self.comm.allgather(self.vertices)
+        self.all_vertices = np.concatenate(all_vertices)
+        self.area = setup.plate_mesh.area() * lam**2
+        if ls["initial"] == "holes":
+            shapes = electrode.hole_array(box, ls["holes"], ls["hole_radius"])
+        else:
+            shapes = sc["electrode"]["shapes"]
+        k = self.rbf.knots
+        self.alpha = self.rbf.fit(electrode.level_set_from_shapes(shapes, k[:, 0], k[:, 1]))
+        self.alpha0 = self.alpha.copy()
+        self.objectives = [self._objective()]
+        from .model import vertex_at
+        for p in self.objectives[0].points:
+            if not vertex_at(setup.mesh, p):
+                raise scene_mod.SceneError(
+                    f"optimization.probes: the objective point {tuple(np.multiply(p, lam))} "
+                    "is not a mesh vertex (choose divisions with a node there, or a gmsh mesh)")
+        self.sens = adjoint.Sensitivity(model)
+        self.solver = solvers.NewtonSolver(model, setup.bc_dofs, setup.newton_options)
+        self.bc0 = self.solver.bc_values.copy()
+        self.q_pre = None  # state after the (design-independent) prestretch stage
+        self.bc_pre = None
+        self.q_last = None
+        self.history = History()
+        self.iteration = 0
+        self.mma_state = None
+        self._mpi_sum = MPI.SUM
+
+    # -- helpers ----------------------------------------------------------------------
+    def _objective(self) -> adjoint.Objective:
+        o, lam = self.opt, self.setup.scale
+        pts = {p["name"]: (p["at"][0] / lam, p["at"][1] / lam) for p in self.setup.scene["probe"]}
+        if o["objective"] == "probe_displacement":
+            return adjoint.Objective("probe_displacement", (pts[o["probes"][0]],),
+                                     tuple(o["direction"]))
+        return adjoint.Objective("probe_distance", (pts[o["probes"][0]], pts[o["probes"][1]]))
+
+    def set_design(self, alpha: np.ndarray) -> None:
+        """Level set at the vertices from RBF coefficients."""
+        phi = self.setup.model.phi
+        phi.x.array[: self.n_owned] = self.E @ alpha
+        phi.x.scatter_forward()
+
+    def volume_fraction(self) -> float:
+        return self.setup.model.electrode_area() * self.setup.scale**2 / self.area
+
+    def _gather_vertex(self, local: np.ndarray) -> np.ndarray:
+        return np.concatenate(self.comm.allgather(local[: self.n_owned]))
+
+    def _chain(self, dphi: np.ndarray) -> np.ndarray:
+        """:math:`E^T g` summed over processes."""
+        return self.comm.allreduce(self.E.T @ dphi[: self.n_owned], op=self._mpi_sum)
+
+    # -- one state solve ---------------------------------------------------------------
+    def solve_state(self) -> int:
+        """Solve the static problem for the current design; returns Newton iterations.
+
+        Warm start: from the previous design's converged state, one solve at the final
+        loads; if that fails, the scene's stages from the prestretched state.
+        """
+        setup, solver = self.setup, self.solver
+        its0 = solver.iterations
+        if self.q_last is not None:
+            solver.x.array[:] = self.q_last
+            setup.space.q.x.scatter_forward()
+            final = setup.stages[-1]
+            setup.model.voltage.value = final.voltage[1]
+            setup.model.load_factor.value = final.load_factor[1]
+            ok, _, _ = solver.solve()
+            if ok:
+                self.q_last = solver.x.array.copy()
+                return solver.iterations - its0
+        stages = setup.stages
+        if self.q_pre is None:
+            setup.space.set_affine(np.eye(3))
+            solver.set_bc_values(self.bc0)
+        else:
+            solver.x.array[:] = self.q_pre
+            setup.space.q.x.scatter_forward()
+            solver.set_bc_values(self.bc_pre)
+            stages = [s for s in stages if s.name != "prestretch"]
+        for st in stages:
+            res = solvers.run_stage(solver, st)
+            if res.status != solvers.STATUS_OK:
+                raise RuntimeError(f"state solve failed in stage '{st.name}': {res.message}")
+            if st.name == "prestretch":
+                self.q_pre, self.bc_pre = solver.x.array.copy(), solver.bc_values.copy()
+        self.q_last = solver.x.array.copy()
+        return solver.iterations - its0
+
+    def evaluate(self, alpha: np.ndarray):
+        """J, dJ/dalpha, volume fraction and its gradient, and the work density."""
+        self.set_design(alpha)
+        t0 = time.perf_counter()
+        its = self.solve_state()
+        t1 = time.perf_counter()
+        obj = self.objectives[0]
+        J, dJdq = obj.value_and_gradient(self.setup.space, self._baseline())
+        # a solve that needed no iteration left no factorization of this state
+        self.sens.adjoint(self.solver, dJdq, refactor=its == 0)
+        dJdphi = self.sens.gradient()
+        density = self.sens.work_density()
+        vf = self.volume_fraction()
+        dV = self.sens.volume_gradient() * self.setup.scale**2 / self.area
+        t2 = time.perf_counter()
+        return {"J": J, "dJ": self._chain(dJdphi), "V": vf, "dV": self._chain(dV),
+                "density": density, "its": its, "t_solve": t1 - t0, "t_adjoint": t2 - t1}
+
+    def _baseline(self):
+        """Reference position of the objective points at the start of actuation."""
+        obj = self.objectives[0]
+        lam3 = np.array([self.setup.scale, self.setup.scale, 0.0])
+        return np.array([lam3 * np.array([p[0], p[1], 0.0]) for p in obj.points])
+
+    # -- updates -----------------------------------------------------------------------
+    def _hj_update(self, ev) -> tuple[np.ndarray, float, float]:
+        from scipy.interpolate import LinearNDInterpolator, NearestNDInterpolator
+
+        o = self.opt
+        sign = 1.0 if o["maximize"] else -1.0
+        e = self._gather_vertex(ev["density"])
+        vn_vertex = -sign * e / max(np.abs(e).max(), 1e-300)
+        knots = self.rbf.knots
+        vn = LinearNDInterpolator(self.all_vertices, vn_vertex)(knots)
+        far = np.isnan(vn)
+        if far.any():
+            vn[far] = NearestNDInterpolator(self.all_vertices, vn_vertex)(knots[far])
+        a = self.rbf.hamilton_jacobi_rate(self.alpha, vn)
+        b = self.rbf.hamilton_jacobi_rate(self.alpha, np.ones_like(vn))
+        dt = o["step"] * self.rbf.spacing
+        target = o["volume_fraction"]
+        if target <= 0:
+            return self.alpha + dt * a, dt, 0.0
+        vf = ev["V"]
+        goal = min(max(target, vf - o["volume_step"]), vf + o["volume_step"])
+
+        def volume(ell):
+            self.set_design(self.alpha + dt * (a - ell * b))
+            return self.volume_fraction()
+
+        lo, hi = -2.0, 2.0
+        if volume(0.0) <= goal and vf <= target:
+            return self.alpha + dt * a, dt, 0.0
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            if volume(mid) > goal:
+                lo = mid
+            else:
+                hi = mid
+            if hi - lo < 1e-10:
+                break
+        ell = 0.5 * (lo + hi)
+        return self.alpha + dt * (a - ell * b), dt, ell
+
+    def _mma_update(self, ev) -> tuple[np.ndarray, float, float]:
+        """One MMA step on the knot values of the level set, :math:`x = G\\alpha/\\Delta`.
+
+        The MQ coefficients themselves are badly scaled (the collocation matrix is
+        ill-conditioned), the knot values are not: they are lengths, bounded here to
+        :math:`|\\varphi| \\le 3\\Delta` (beyond that the Heaviside is saturated anyway).
+        :math:`dJ/dx = \\Delta\\, G^{-T} dJ/d\\alpha`.
+        """
+        import mmapy
+        import scipy.linalg as sla
+
+        o = self.opt
+        n = len(self.alpha)
+        width = self.setup.model.heaviside_width
+        bound = 3.0
+        G = self.rbf.G
+        x = np.clip(G @ self.alpha / width, -bound, bound)[:, None]
+        lu = sla.lu_factor(G.T)
+
+        def to_x(grad_alpha):
+            return width * sla.lu_solve(lu, grad_alpha)
+
+        if self.mma_state is None:
+            self.mma_state = {"xold1": x.copy(), "xold2": x.copy(),
+                              "low": -bound * np.ones((n, 1)), "upp": bound * np.ones((n, 1)),
+                              # objective scale: unit largest gradient at the start (J itself
+                              # may vanish, e.g. at a symmetric initial design)
+                              "J0": float(np.abs(to_x(ev["dJ"])).max()) or 1.0}
+        st = self.mma_state
+        sign = -1.0 if o["maximize"] else 1.0
+        f0 = sign * ev["J"] / st["J0"]
+        df0 = (sign * to_x(ev["dJ"]) / st["J0"])[:, None]
+        target = o["volume_fraction"]
+        if target > 0:
+            fval, dfdx = np.array([[ev["V"] - target]]), to_x(ev["dV"])[None, :]
+        else:  # an inactive dummy constraint (mmapy needs m >= 1)
+            fval, dfdx = np.array([[-1.0]]), np.zeros((1, n))
+        lo, hi = -bound * np.ones((n, 1)), bound * np.ones((n, 1))
+        xmma, *_, low, upp = mmapy.mmasub(
+            1, n, self.iteration + 1, x, lo, hi, st["xold1"], st["xold2"], f0, df0, fval, dfdx,
+            st["low"], st["upp"], 1.0, np.zeros((1, 1)), 1000 * np.ones((1, 1)),
+            np.ones((1, 1)), move=o["mma_move"])
+        st["xold2"], st["xold1"], st["low"], st["upp"] = st["xold1"], x.copy(), low, upp
+        return self.rbf.fit(width * xmma[:, 0]), float(np.abs(xmma - x).max()), 0.0
+
+    # -- checkpoint ----------------------------------------------------------------------
+    def save(self, path: Path) -> None:
+        """Write the checkpoint (rank 0 writes the shared data; each rank its state)."""
+        data = {"alpha": self.alpha, "iteration": self.iteration,
+                "history": json.dumps(self.history.__dict__)}
+        if self.mma_state is not None:
+            data.update({f"mma_{k}": np.asarray(v) for k, v in self.mma_state.items()})
+        states = {"q_last": self.q_last, "q_pre": self.q_pre, "bc_pre": self.bc_pre,
+                  "bc_last": self.solver.bc_values}
+        data.update({k: v for k, v in states.items() if v is not None})
+        rank = self.comm.rank
+        tmp = path.with_name(f"{path.stem}.{rank}.tmp.npz")
+        np.savez(tmp, nprocs=self.comm.size, **data)
+        tmp.replace(path.with_name(f"{path.stem}.{rank}.npz"))
+
+    def load(self, path: Path) -> bool:
+        """Resume from a checkpoint written by :meth:`save`; False if there is none."""
+        f = path.with_name(f"{path.stem}.{self.comm.rank}.npz")
+        if not f.is_file():
+            return False
+        d = np.load(f)
+        if int(d["nprocs"]) != self.comm.size:
+            raise RuntimeError(f"checkpoint {f} was written by {int(d['nprocs'])} processes")
+        self.alpha, self.iteration = d["alpha"], int(d["iteration"])
+        self.history = History(**json.loads(str(d["history"])))
+        for k in ("q_last", "q_pre", "bc_pre"):
+            setattr(self, k, d[k] if k in d else None)
+        if "bc_last" in d:
+            self.solver.set_bc_values(d["bc_last"])
+        mma = {k[4:]: d[k] for k in d.files if k.startswith("mma_")}
+        if mma:
+            mma["J0"] = float(mma["J0"])
+            self.mma_state = mma
+        return True
+
+    # -- the loop -------------------------------------------------------------------------
+    def converged(self) -> bool:
+        o, h = self.opt, self.history
+        w = o["window"]
+        if len(h.objective) <= w:
+            return False
+        J = h.objective[-1]
+        change = max(abs(J - h.objective[-1 - j]) for j in range(1, w + 1)) / max(abs(J), 1e-300)
+        vol_ok = o["volume_fraction"] <= 0 or h.volume_fraction[-1] <= (
+            o["volume_fraction"] + o["volume_tolerance"])
+        return change < o["tolerance"] and vol_ok
+
+    def run(self, checkpoint: Path | None = None) -> str:
+        """Iterate until converged or ``max_iterations``; returns the stopping reason."""
+        o = self.opt
+        update = self._hj_update if o["method"] == "hamilton_jacobi" else self._mma_update
+        while self.iteration < o["max_iterations"]:
+            ev = self.evaluate(self.alpha)
+            h = self.history
+            t0 = time.perf_counter()
+            new_alpha, step, ell = update(ev)
+            t_upd = time.perf_counter() - t0
+            for k, v in (("objective", ev["J"]), ("volume_fraction", ev["V"]), ("step", step),
+                         ("multiplier", ell), ("newton_iterations", ev["its"]),
+                         ("t_solve", ev["t_solve"]), ("t_adjoint", ev["t_adjoint"]),
+                         ("t_update", t_upd)):
+                getattr(h, k).append(float(v))
+            self.log(f"iteration {self.iteration:4d}  J = {ev['J']:.6e}  "
+                     f"volume = {ev['V']:.4f}  Newton its = {ev['its']:3d}  "
+                     f"solve {ev['t_solve']:.2f} s  adjoint {ev['t_adjoint']:.3f} s  "
+                     f"update {t_upd:.3f} s")
+            if self.converged():
+                self.set_design(self.alpha)
+                self.solve_state()
+                return "converged"
+            self.alpha = new_alpha
+            self.iteration += 1
+            if checkpoint is not None:
+                self.save(checkpoint)
+        self.set_design(self.alpha)
+        self.solve_state()
+        return "max_iterations"
