@@ -176,3 +176,26 @@ def test_two_processes_agree_with_one(tmp_path):
     assert proc.returncode == 0, proc.stdout + proc.stderr
     proc = cli("crosscheck", tmp_path / "serial", tmp_path / "mpi", "--rtol", "1e-10", code=0)
     assert "field.displacement" in proc.stdout
+
+
+def test_optimization_run_writes_design_and_history(tmp_path):
+    raw = tomllib.loads((ROOT / "demos/scenes/planar_dea_optimize.toml").read_text())
+    raw["geometry"]["divisions"] = [10, 10]
+    raw["levelset"].update(knots=[10, 10], holes=[2, 2], hole_radius=4e-3)
+    raw["electrode"]["heaviside_width"] = 4e-3
+    raw["voltage"]["steps"] = 4
+    raw["optimization"]["max_iterations"] = 3
+    raw["output"] = {"figures": [], "fields": True}
+    sc = _write_scene(tmp_path / "o.toml", raw)
+    out = tmp_path / "opt"
+    cli("run", sc, "--out", out, "--resume", code=0)  # nothing to resume: starts afresh
+    res = _strict_json(out / "results.json")
+    o = res["optimization"]
+    assert o["iterations"] == 3 and len(o["history"]["objective"]) == 3
+    assert o["history"]["objective"][-1] > o["history"]["objective"][0]
+    assert res["probes"]["O"]["displacement"][0] > 0
+    import numpy as np
+    design = np.load(out / "design.npz")
+    assert design["alpha"].shape == design["knots"][:, 0].shape
+    assert not (tmp_path / ".opt.partial").exists()
+    assert not list(out.glob("checkpoint*"))
