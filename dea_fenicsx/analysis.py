@@ -373,8 +373,9 @@ def nodal_fields(setup: Setup) -> dict[str, np.ndarray] | None:
         # degree-1 Lagrange on the same mesh: match vertices by coordinates
         xp = Vp.tabulate_dof_coordinates()[:ip, :2]
         order = _match(X[:, :2], xp)
+        local["level_set"] = phi.x.array[:ip][order]
         local["indicator"] = electrode_mod.heaviside_np(
-            phi.x.array[:ip][order], model.heaviside_width, model.heaviside_floor)
+            local["level_set"], model.heaviside_width, model.heaviside_floor)
     else:
         local["indicator"] = np.ones(len(X))
     gathered = {k: msh.comm.gather(v, root=0) for k, v in local.items()}

@@ -96,7 +96,10 @@ class Optimizer:
         self.bc0 = self.solver.bc_values.copy()
         self.q_pre = None  # state after the (design-independent) prestretch stage
         self.bc_pre = None
-        self.q_last = None
+        v_scene = sc["voltage"]["value"]
+        self.cases = [(float(c["voltage"]), float(c["weight"])) for c in self.opt["load_cases"]] \
+            or [(v_scene, 1.0)]
+        self.q_last = [None] * len(self.cases)
         self.history = History()
         self.iteration = 0
         self.mma_state = None
@@ -128,25 +131,29 @@ class Optimizer:
         return self.comm.allreduce(self.E.T @ dphi[: self.n_owned], op=self._mpi_sum)
 
     # -- one state solve ---------------------------------------------------------------
-    def solve_state(self) -> int:
-        """Solve the static problem for the current design; returns Newton iterations.
+    def solve_state(self, case: int = 0) -> int:
+        """Solve load case ``case`` for the current design; returns Newton iterations.
 
-        Warm start: from the previous design's converged state, one solve at the final
-        loads; if that fails, the scene's stages from the prestretched state.
+        Warm start: from the previous design's converged state of that case, one solve at
+        the final loads; if that fails, the scene's stages from the prestretched state
+        (the voltage stage ending at the case's voltage).
         """
+        import dataclasses
+
         setup, solver = self.setup, self.solver
+        voltage = self.cases[case][0]
         its0 = solver.iterations
-        if self.q_last is not None:
-            solver.x.array[:] = self.q_last
+        if self.q_last[case] is not None:
+            solver.x.array[:] = self.q_last[case]
             setup.space.q.x.scatter_forward()
-            final = setup.stages[-1]
-            setup.model.voltage.value = final.voltage[1]
-            setup.model.load_factor.value = final.load_factor[1]
+            setup.model.voltage.value = voltage
+            setup.model.load_factor.value = setup.stages[-1].load_factor[1]
             ok, _, _ = solver.solve()
             if ok:
-                self.q_last = solver.x.array.copy()
+                self.q_last[case] = solver.x.array.copy()
                 return solver.iterations - its0
-        stages = setup.stages
+        stages = [dataclasses.replace(s, voltage=(0.0, voltage)) if s.name == "voltage" else s
+                  for s in setup.stages]
         if self.q_pre is None:
             setup.space.set_affine(np.eye(3))
             solver.set_bc_values(self.bc0)
@@ -161,26 +168,35 @@ class Optimizer:
                 raise RuntimeError(f"state solve failed in stage '{st.name}': {res.message}")
             if st.name == "prestretch":
                 self.q_pre, self.bc_pre = solver.x.array.copy(), solver.bc_values.copy()
-        self.q_last = solver.x.array.copy()
+        self.q_last[case] = solver.x.array.copy()
         return solver.iterations - its0
 
     def evaluate(self, alpha: np.ndarray):
-        """J, dJ/dalpha, volume fraction and its gradient, and the work density."""
+        """Weighted objective :math:`J = \\sum_c w_c J_c` over the load cases, its gradient
+        :math:`dJ/d\\alpha`, the volume fraction and its gradient, and the weighted work
+        density (one state and one adjoint solve per load case)."""
         self.set_design(alpha)
-        t0 = time.perf_counter()
-        its = self.solve_state()
-        t1 = time.perf_counter()
         obj = self.objectives[0]
-        J, dJdq = obj.value_and_gradient(self.setup.space, self._baseline())
-        # a solve that needed no iteration left no factorization of this state
-        self.sens.adjoint(self.solver, dJdq, refactor=its == 0)
-        dJdphi = self.sens.gradient()
-        density = self.sens.work_density()
+        J, dJdphi, density, its, t_solve, t_adj = 0.0, 0.0, 0.0, 0, 0.0, 0.0
+        for c, (_, weight) in enumerate(self.cases):
+            t0 = time.perf_counter()
+            its_c = self.solve_state(c)
+            t1 = time.perf_counter()
+            Jc, dJdq = obj.value_and_gradient(self.setup.space, self._baseline())
+            # a solve that needed no iteration left no factorization of this state
+            self.sens.adjoint(self.solver, dJdq, refactor=its_c == 0)
+            J += weight * Jc
+            dJdphi = dJdphi + weight * self.sens.gradient()
+            density = density + weight * self.sens.work_density()
+            its += its_c
+            t_solve += t1 - t0
+            t_adj += time.perf_counter() - t1
+        t2 = time.perf_counter()
         vf = self.volume_fraction()
         dV = self.sens.volume_gradient() * self.setup.scale**2 / self.area
-        t2 = time.perf_counter()
+        t_adj += time.perf_counter() - t2
         return {"J": J, "dJ": self._chain(dJdphi), "V": vf, "dV": self._chain(dV),
-                "density": density, "its": its, "t_solve": t1 - t0, "t_adjoint": t2 - t1}
+                "density": density, "its": its, "t_solve": t_solve, "t_adjoint": t_adj}
 
     def _baseline(self):
         """Reference position of the objective points at the start of actuation."""
@@ -280,8 +296,8 @@ class Optimizer:
                 "history": json.dumps(self.history.__dict__)}
         if self.mma_state is not None:
             data.update({f"mma_{k}": np.asarray(v) for k, v in self.mma_state.items()})
-        states = {"q_last": self.q_last, "q_pre": self.q_pre, "bc_pre": self.bc_pre,
-                  "bc_last": self.solver.bc_values}
+        states = {"q_pre": self.q_pre, "bc_pre": self.bc_pre, "bc_last": self.solver.bc_values,
+                  **{f"q_last_{c}": q for c, q in enumerate(self.q_last)}}
         data.update({k: v for k, v in states.items() if v is not None})
         rank = self.comm.rank
         tmp = path.with_name(f"{path.stem}.{rank}.tmp.npz")
@@ -298,8 +314,10 @@ class Optimizer:
             raise RuntimeError(f"checkpoint {f} was written by {int(d['nprocs'])} processes")
         self.alpha, self.iteration = d["alpha"], int(d["iteration"])
         self.history = History(**json.loads(str(d["history"])))
-        for k in ("q_last", "q_pre", "bc_pre"):
+        for k in ("q_pre", "bc_pre"):
             setattr(self, k, d[k] if k in d else None)
+        self.q_last = [d[f"q_last_{c}"] if f"q_last_{c}" in d else None
+                       for c in range(len(self.cases))]
         if "bc_last" in d:
             self.solver.set_bc_values(d["bc_last"])
         mma = {k[4:]: d[k] for k in d.files if k.startswith("mma_")}
@@ -341,12 +359,10 @@ class Optimizer:
                      f"update {t_upd:.3f} s")
             if self.converged():
                 self.set_design(self.alpha)
-                self.solve_state()
                 return "converged"
             self.alpha = new_alpha
             self.iteration += 1
             if checkpoint is not None:
                 self.save(checkpoint)
         self.set_design(self.alpha)
-        self.solve_state()
         return "max_iterations"

@@ -16,7 +16,8 @@ A result is a directory holding
     Nodal fields at the mesh vertices: ``reference_coordinates`` (N, 3) [m] (the
     reference mid-plane; results are matched by these, never by numbering),
     ``displacement`` (N, 3) [m] of the mid-plane from the reference, and optionally
-    ``position``, ``r_x``, ``r_y``, ``r_z`` (N, 3), ``indicator`` (N,).
+    ``position``, ``r_x``, ``r_y``, ``r_z`` (N, 3), ``indicator`` (N,) (the electrode
+    indicator H_s) and ``level_set`` (N,) [m] (the electrode level set).
 
 No value may be NaN or infinite: :func:`write` refuses them.
 """

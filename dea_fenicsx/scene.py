@@ -177,6 +177,14 @@ SECTIONS: dict[str, list[Key]] = {
         Key("direction", (list,), [1.0, 0.0, 0.0], "-", "Unit direction of the displacement.",
             check=_triple),
         Key("maximize", (bool,), True, "-", "Maximize (true) or minimize the objective."),
+        Key("load_cases", (list,), [], "V, -",
+            "Static load cases of a weighted objective sum_c w_c J_c, as inline tables "
+            "{voltage = V, weight = w}; [] = one case at voltage.value with weight 1.",
+            check=lambda v: None if all(
+                isinstance(c, dict) and set(c) == {"voltage", "weight"}
+                and all(isinstance(c[k], (int, float)) and not isinstance(c[k], bool)
+                        for k in c) and c["weight"] >= 0 for c in v)
+            else "a list of {voltage = number, weight = number >= 0} tables"),
         Key("volume_fraction", _num, 0.5, "-",
             "Upper bound f of the electrode area fraction; <= 0: no volume constraint."),
         Key("method", (str,), "hamilton_jacobi", "-",

@@ -30,12 +30,16 @@ def make(raw):
     return optimizer.Optimizer(analysis.build(scene.validate(raw)))
 
 
-@pytest.mark.parametrize(("objective", "probes"), [("probe_displacement", ["O"]),
-                                                   ("probe_distance", ["A", "B"])])
-def test_gradient_taylor_second_order(objective, probes):
+CASES = [{"voltage": 5000.0, "weight": 0.7}, {"voltage": 3000.0, "weight": 0.3}]
+
+
+@pytest.mark.parametrize(("objective", "probes", "cases"),
+                         [("probe_displacement", ["O"], []), ("probe_distance", ["A", "B"], []),
+                          ("probe_displacement", ["O"], CASES)])
+def test_gradient_taylor_second_order(objective, probes, cases):
     """|J(a + h da) - J(a) - h dJ.da| must fall like h^2 (FD remainder of a correct
-    gradient); the volume gradient likewise."""
-    opt = make(coarse(objective=objective, probes=probes))
+    gradient); the volume gradient likewise.  Also for a weighted sum of load cases."""
+    opt = make(coarse(objective=objective, probes=probes, load_cases=cases))
     rng = np.random.default_rng(3)
     alpha = opt.alpha0 + 0.02 * np.abs(opt.alpha0).max() * rng.uniform(-1, 1, opt.alpha0.shape)
     ev = opt.evaluate(alpha)
@@ -51,6 +55,19 @@ def test_gradient_taylor_second_order(objective, probes):
     for rem in (rem_J, rem_V):
         rates = np.log2(np.array(rem[:-1]) / np.array(rem[1:]))
         assert np.all(rates > 1.8), (rem, rates)
+
+
+def test_weighted_load_cases_sum():
+    """J of two load cases is the weighted sum of the single-case objectives."""
+    both = make(coarse(load_cases=CASES))
+    rng = np.random.default_rng(5)  # an asymmetric design (the initial one gives J = 0)
+    alpha = both.alpha0 + 0.05 * np.abs(both.alpha0).max() * rng.uniform(-1, 1, both.alpha0.shape)
+    J = both.evaluate(alpha)["J"]
+    singles = [make(coarse(load_cases=[{"voltage": c["voltage"], "weight": 1.0}]))
+               .evaluate(alpha)["J"] for c in CASES]
+    assert J == pytest.approx(sum(c["weight"] * j for c, j in zip(CASES, singles, strict=True)),
+                              rel=1e-8)
+    assert singles[0] > singles[1] > 0  # more voltage, more displacement
 
 
 def test_resume_gives_the_same_answer(tmp_path):
