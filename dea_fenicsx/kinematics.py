@@ -94,7 +94,7 @@ def thickness_rule(H: float, n: int) -> list[tuple[float, float]]:
     and constant for membrane states); bending needs at least two.
     """
     x, w = np.polynomial.legendre.leggauss(n)
-    return [(0.5 * H * xg, 0.5 * H * wg) for xg, wg in zip(x, w, strict=True)]
+    return [(float(0.5 * H * xg), float(0.5 * H * wg)) for xg, wg in zip(x, w, strict=True)]
 
 
 @dataclass

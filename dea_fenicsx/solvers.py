@@ -71,6 +71,7 @@ class NewtonSolver:
         self.Rb = fp.create_vector(space.W)
         self.Kb = fp.create_matrix(model.tangent_form)
         self.R = self.x.duplicate()
+        self.extra_force = None  # a constant force vector on Q [N] (e.g. an ESL), or None
         self.iterations = 0
         # wall-clock seconds: residual assembly, tangent assembly (K_b), T^T K_b T, and the
         # whole Newton solves (the rest of which is the MUMPS factorization and solve)
@@ -128,8 +129,17 @@ class NewtonSolver:
         self.model.space.restrict_vector(self.Rb, F)
         self.timings["residual"] += time.perf_counter() - t0
         F.axpy(-float(self.model.load_factor.value), self.model.point_force)
+        if self.extra_force is not None:
+            F.axpy(-1.0, self.extra_force)
+        self._add_residual_terms(x, F)
         arr = F.array
         arr[self.bc_local] = self.bc_scale * (x.array_r[self.bc_local] - self.bc_values)
+
+    def _add_residual_terms(self, x, F) -> None:
+        """Hook for subclasses (inertia, damping): add to F before the Dirichlet rows."""
+
+    def _add_tangent_terms(self, J) -> None:
+        """Hook for subclasses: modify J (the constrained rows are set afterwards)."""
 
     def _assemble_tangent_form(self) -> None:
         import dolfinx.fem.petsc as fp
@@ -144,11 +154,21 @@ class NewtonSolver:
         self._assemble_tangent_form()
         t1 = time.perf_counter()
         self.model.space.restrict_matrix(self.Kb, J)
+        self._add_tangent_terms(J)
         J.zeroRowsColumns(self.bc_global, diag=self.bc_scale)
         self.timings["tangent"] += t1 - t0
         self.timings["transfer"] += time.perf_counter() - t1
 
     # -- public ---------------------------------------------------------------------------
+    def set_extra_force(self, values: np.ndarray | None) -> None:
+        """Add a constant generalized force f_x (local Q array) to the loads: R -= f_x."""
+        if values is None:
+            self.extra_force = None
+            return
+        if self.extra_force is None:
+            self.extra_force = self.x.duplicate()
+        self.extra_force.array[:] = np.asarray(values)[: len(self.extra_force.array)]
+
     def set_bc_values(self, values: np.ndarray) -> None:
         """Set the Dirichlet targets :math:`g` (same order as the owned ``bc_local``)."""
         self.bc_values[:] = values

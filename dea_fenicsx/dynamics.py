@@ -1,0 +1,320 @@
+"""Dynamics: mass matrix, Rayleigh damping, voltage programmes and generalized-alpha.
+
+Semi-discrete equations (ANCF: a constant mass matrix, no velocity-dependent inertia)
+
+.. math::  M\\ddot q + C\\dot q + f_{int}(q; \\Phi(t)) = f_{ext}(t), \\qquad
+   M = T^T\\Big[\\int_A \\rho \\sum_g w_g (\\delta r_0 + z_g \\delta d)\\cdot
+   (r_0 + z_g d)\\, dA\\Big] T,
+
+from the same kinematics (two Gauss points in z integrate it exactly), with Rayleigh
+damping :math:`C = a_M M + a_K K_0` (:math:`K_0` the tangent of the initial state).
+
+Generalized-alpha (Chung & Hulbert 1993) with spectral radius :math:`\\rho_\\infty`:
+:math:`\\alpha_m = (2\\rho_\\infty - 1)/(\\rho_\\infty + 1)`,
+:math:`\\alpha_f = \\rho_\\infty/(\\rho_\\infty + 1)`, :math:`\\gamma = 1/2 - \\alpha_m + \\alpha_f`,
+:math:`\\beta = (1 - \\alpha_m + \\alpha_f)^2/4`; the balance is imposed at
+:math:`t_{n+1-\\alpha_f}`:
+
+.. math::  M a_{n+1-\\alpha_m} + C v_{n+1-\\alpha_f} + f_{int}(q_{n+1-\\alpha_f};
+   \\Phi(t_{n+1-\\alpha_f})) = f_{ext}(t_{n+1-\\alpha_f}),
+
+:math:`x_{n+1-\\alpha} = (1-\\alpha)x_{n+1} + \\alpha x_n`, with the Newmark updates
+:math:`q_{n+1} = q_n + h v_n + h^2[(1/2-\\beta)a_n + \\beta a_{n+1}]`,
+:math:`v_{n+1} = v_n + h[(1-\\gamma)a_n + \\gamma a_{n+1}]`.  The unknown is
+:math:`q_{n+1}`; Newton's tangent is :math:`(1-\\alpha_f)K + (1-\\alpha_m)/(\\beta h^2) M +
+(1-\\alpha_f)\\gamma/(\\beta h) C`.  :math:`\\rho_\\infty = 1` is the energy-conserving
+trapezoidal rule (for linear problems); :math:`\\alpha_m = \\alpha_f = 0` gives Newmark.
+A step whose Newton solve fails is retried with half the step (sub-steps), a bounded
+number of times.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+import ufl
+
+from . import kinematics, solvers
+
+
+@dataclass(frozen=True)
+class VoltageProgram:
+    """:math:`\\Phi(t)` [V]: 'constant' (amplitude), 'ramp' (0 to amplitude over ramp_time,
+    then constant), 'sine' (offset + amplitude sin(2 pi f t)), 'table' (linear
+    interpolation of (times, values), constant outside)."""
+
+    kind: str = "constant"
+    amplitude: float = 0.0
+    frequency: float = 1.0
+    offset: float = 0.0
+    ramp_time: float = 1.0
+    times: tuple = ()
+    values: tuple = ()
+
+    def __call__(self, t: float) -> float:
+        if self.kind == "constant":
+            return self.amplitude
+        if self.kind == "ramp":
+            return self.amplitude * min(max(t / self.ramp_time, 0.0), 1.0)
+        if self.kind == "sine":
+            return self.offset + self.amplitude * np.sin(2 * np.pi * self.frequency * t)
+        if self.kind == "table":
+            return float(np.interp(t, self.times, self.values))
+        raise ValueError(f"unknown voltage programme '{self.kind}'")
+
+
+@dataclass(frozen=True)
+class AlphaParameters:
+    """Generalized-alpha coefficients from the spectral radius (or Newmark's)."""
+
+    alpha_m: float
+    alpha_f: float
+    gamma: float
+    beta: float
+
+    @classmethod
+    def from_rho(cls, rho_inf: float) -> AlphaParameters:
+        am = (2 * rho_inf - 1) / (rho_inf + 1)
+        af = rho_inf / (rho_inf + 1)
+        return cls(am, af, 0.5 - am + af, 0.25 * (1 - am + af) ** 2)
+
+    @classmethod
+    def newmark(cls, gamma: float = 0.5, beta: float = 0.25) -> AlphaParameters:
+        return cls(0.0, 0.0, gamma, beta)
+
+
+def mass_matrix(model):
+    """The constant mass matrix on Q, :math:`T^T M_b T` (PETSc)."""
+    import dolfinx.fem as fem
+    import dolfinx.fem.petsc as fp
+
+    space = model.space
+    u, v = ufl.TrialFunction(space.W), ufl.TestFunction(space.W)
+    u0, ud = ufl.as_vector([u[i] for i in range(3)]), ufl.as_vector([u[3 + i] for i in range(3)])
+    v0, vd = ufl.as_vector([v[i] for i in range(3)]), ufl.as_vector([v[3 + i] for i in range(3)])
+    rho = model.material.rho
+    dx = ufl.Measure("dx", domain=space.mesh,
+                     metadata={"quadrature_degree": model.quadrature_degree + 2})
+    m = sum(wz * rho * ufl.dot(u0 + z * ud, v0 + z * vd)
+            for z, wz in kinematics.thickness_rule(model.H, 2)) * dx
+    Mb = fp.assemble_matrix(fem.form(m))
+    Mb.assemble()
+    return space.restrict_matrix(Mb) if space.T is not None else Mb
+
+
+class GeneralizedAlphaSolver(solvers.NewtonSolver):
+    """Newton on :math:`q_{n+1}` for one generalized-alpha step (see the module docstring).
+
+    The SNES unknown is a vector of its own; the model's state ``space.q`` holds the
+    alpha-state :math:`q_{n+1-\\alpha_f}` during the assembly.
+    """
+
+    def __init__(self, model, bc_dofs, params: AlphaParameters, program: VoltageProgram,
+                 rayleigh=(0.0, 0.0), options=None):
+        super().__init__(model, bc_dofs, options, prefix="dea_dynamic_")
+        self.p, self.program = params, program
+        self.M = mass_matrix(model)
+        self.q_state = self.x  # the model's state vector (alpha-state during assembly)
+        self.x = self.q_state.copy()  # the SNES unknown q_{n+1}
+        self.q_n = self.q_state.copy()
+        self.v_n = self.q_state.duplicate()
+        self.a_n = self.q_state.duplicate()
+        self.v_n.set(0.0)
+        self.a_n.set(0.0)
+        self.h = 1.0
+        self.t_n = 0.0
+        self._work = self.q_state.duplicate()
+        a_m, a_k = rayleigh
+        self.C = None
+        if a_m or a_k:
+            self._assemble_tangent_form()
+            K0 = model.space.restrict_matrix(self.Kb).copy()
+            K0.scale(a_k)
+            K0.axpy(a_m, self.M, structure=K0.Structure.SUBSET_NONZERO_PATTERN)
+            self.C = K0
+
+    # kinematics of the step
+    def _accel(self, x, out) -> None:
+        """:math:`a_{n+1}(x) = (x - q_n - h v_n)/(\\beta h^2) - (1/(2\\beta) - 1) a_n`."""
+        p, h = self.p, self.h
+        x.copy(out)
+        out.axpy(-1.0, self.q_n)
+        out.axpy(-h, self.v_n)
+        out.scale(1.0 / (p.beta * h * h))
+        out.axpy(-(0.5 / p.beta - 1.0), self.a_n)
+
+    def _velocity(self, a_new, out) -> None:
+        """:math:`v_{n+1} = v_n + h[(1-\\gamma) a_n + \\gamma a_{n+1}]`."""
+        self.v_n.copy(out)
+        out.axpy(self.h * (1 - self.p.gamma), self.a_n)
+        out.axpy(self.h * self.p.gamma, a_new)
+
+    def _sync(self, x) -> None:
+        af = self.p.alpha_f
+        x.copy(self.q_state)
+        self.q_state.scale(1 - af)
+        self.q_state.axpy(af, self.q_n)
+        self.model.space.q.x.scatter_forward()
+        self.model.space.prolong()
+
+    def _add_residual_terms(self, x, F) -> None:
+        p = self.p
+        a = self._work
+        self._accel(x, a)
+        acc = a.copy()
+        acc.scale(1 - p.alpha_m)
+        acc.axpy(p.alpha_m, self.a_n)
+        inertia = F.duplicate()
+        self.M.mult(acc, inertia)
+        F.axpy(1.0, inertia)
+        if self.C is not None:
+            v = F.duplicate()
+            self._velocity(a, v)
+            v.scale(1 - p.alpha_f)
+            v.axpy(p.alpha_f, self.v_n)
+            self.C.mult(v, inertia)
+            F.axpy(1.0, inertia)
+            v.destroy()
+        acc.destroy()
+        inertia.destroy()
+
+    def _add_tangent_terms(self, J) -> None:
+        p, h = self.p, self.h
+        J.scale(1 - p.alpha_f)
+        J.axpy((1 - p.alpha_m) / (p.beta * h * h), self.M,
+               structure=J.Structure.SUBSET_NONZERO_PATTERN)
+        if self.C is not None:
+            J.axpy((1 - p.alpha_f) * p.gamma / (p.beta * h), self.C,
+                   structure=J.Structure.SUBSET_NONZERO_PATTERN)
+
+    # one step
+    def step(self, h: float) -> tuple[bool, int]:
+        """Advance from :math:`t_n` by ``h``; on success the state moves to :math:`t_{n+1}`."""
+        p = self.p
+        self.h = h
+        t_alpha = self.t_n + (1 - p.alpha_f) * h
+        self.model.voltage.value = self.program(t_alpha)
+        # predictor: constant acceleration
+        self.q_n.copy(self.x)
+        self.x.axpy(h, self.v_n)
+        self.x.axpy(0.5 * h * h, self.a_n)
+        self.x.array[self.bc_local] = self.bc_values
+        self.snes.solve(None, self.x)
+        its = self.snes.getIterationNumber()
+        self.iterations += its
+        ok = self.snes.getConvergedReason() > 0 and bool(np.isfinite(self.x.array_r).all())
+        if ok:
+            a_new = self.x.duplicate()
+            self._accel(self.x, a_new)
+            v_new = self.x.duplicate()
+            self._velocity(a_new, v_new)
+            self.x.copy(self.q_n)
+            v_new.copy(self.v_n)
+            a_new.copy(self.a_n)
+            a_new.destroy()
+            v_new.destroy()
+            self.t_n += h
+        self.set_state_to(self.q_n)
+        return ok, its
+
+    def set_state_to(self, q) -> None:
+        """Put ``q`` into the model's state (for probes and energies)."""
+        q.copy(self.q_state)
+        self.model.space.q.x.scatter_forward()
+        self.model.space.prolong()
+
+    def kinetic_energy(self) -> float:
+        """:math:`\\frac12 v_n^T M v_n`."""
+        Mv = self.v_n.duplicate()
+        self.M.mult(self.v_n, Mv)
+        e = 0.5 * Mv.dot(self.v_n)
+        Mv.destroy()
+        return float(e)
+
+
+@dataclass
+class Trajectory:
+    """Time history at the output instants (full states kept for the ESL)."""
+
+    t: list = field(default_factory=list)
+    voltage: list = field(default_factory=list)
+    probes: dict = field(default_factory=dict)  # name -> list of [ux, uy, uz]
+    velocity: dict = field(default_factory=dict)  # name -> list of [vx, vy, vz]
+    kinetic: list = field(default_factory=list)
+    potential: list = field(default_factory=list)
+    q: list = field(default_factory=list)
+    v: list = field(default_factory=list)
+    a: list = field(default_factory=list)
+    newton_iterations: int = 0
+    cuts: int = 0
+    seconds: float = 0.0
+
+
+def integrate(solver: GeneralizedAlphaSolver, t_end: float, dt: float, probes=None,
+              baseline=None, log=None, keep_states: bool = True, max_cuts: int = 6) -> Trajectory:
+    """Integrate from ``solver.t_n`` to ``t_end`` with output every ``dt``.
+
+    Each output interval is crossed with one step or, if Newton fails, with sub-steps of
+    half the size (at most ``max_cuts`` halvings); if even those fail, RuntimeError.
+    ``probes``: name -> reference point (x, y); displacements from ``baseline`` (name ->
+    position).
+    """
+    log = log or (lambda _m: None)
+    space = solver.model.space
+    names = list(probes or {})
+    pts = np.array([probes[n] for n in names]) if names else np.zeros((0, 2))
+    traj = Trajectory(probes={n: [] for n in names}, velocity={n: [] for n in names})
+    t0 = time.perf_counter()
+
+    def record():
+        traj.t.append(solver.t_n)
+        traj.voltage.append(solver.program(solver.t_n))
+        if names:
+            r = space.evaluate(pts)
+            solver.set_state_to(solver.v_n)
+            v = space.evaluate(pts)
+            solver.set_state_to(solver.q_n)
+            for i, n in enumerate(names):
+                traj.probes[n].append((r[i] - baseline[n]).tolist())
+                traj.velocity[n].append(v[i].tolist())
+        solver.model.voltage.value = solver.program(solver.t_n)
+        traj.kinetic.append(solver.kinetic_energy())
+        traj.potential.append(solver.model.energies()["total"])
+        if keep_states:
+            traj.q.append(solver.q_n.array.copy())
+            traj.v.append(solver.v_n.array.copy())
+            traj.a.append(solver.a_n.array.copy())
+
+    record()
+    n_out = int(round((t_end - solver.t_n) / dt))
+    for k in range(n_out):
+        target = solver.t_n + dt
+        h, cuts = dt, 0
+        while solver.t_n < target - 1e-12 * dt:
+            h = min(h, target - solver.t_n)
+            q_save, v_save, a_save = (solver.q_n.copy(), solver.v_n.copy(), solver.a_n.copy())
+            ok, its = solver.step(h)
+            traj.newton_iterations += its
+            if not ok:
+                q_save.copy(solver.q_n)
+                v_save.copy(solver.v_n)
+                a_save.copy(solver.a_n)
+                solver.set_state_to(solver.q_n)
+                cuts += 1
+                traj.cuts += 1
+                h /= 2
+                log(f"  step at t = {solver.t_n:.6g} s failed; h = {h:.3g} s")
+                if cuts > max_cuts:
+                    raise RuntimeError(f"time step failed at t = {solver.t_n:.6g} s even with "
+                                       f"h = {h:.3g} s")
+            for vec in (q_save, v_save, a_save):
+                vec.destroy()
+        solver.t_n = target
+        record()
+        log(f"t = {solver.t_n:.5g} s  voltage = {traj.voltage[-1]:.5g} V  "
+            f"Newton its so far {traj.newton_iterations}")
+    traj.seconds = time.perf_counter() - t0
+    return traj

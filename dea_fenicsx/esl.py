@@ -1,0 +1,112 @@
+"""System-wise equivalent static loads (ESL) and the time-step weights.
+
+For a dynamic state :math:`(q_i, \\Phi_i)` at :math:`t_i`, the static problem of load
+case i is posed on the whole system with its constraints,
+
+.. math::  R_i(q; \\varphi) = f_{int}(q; \\varphi, \\Phi_i) - f_{ext}(t_i) + F_i = 0,
+   \\qquad F_i = f_{ext}(t_i) - f_{int}(q_i; \\varphi^k, \\Phi_i),
+
+i.e. the inertia and damping forces of the dynamic analysis are frozen as a load while
+the electrostatic forces stay design-dependent.  :math:`F_i` is the static residual of
+the dynamic state, which makes the ESL property exact: for the analysed design
+:math:`\\varphi^k`, :math:`q_i` solves :math:`R_i = 0`.  It equals
+:math:`M a_i + C v_i` of the integrator up to generalized-alpha's :math:`O(h^2)` offset of
+the balance point (:math:`t_{n+1-\\alpha_f}`); that mismatch is reported per case.
+
+Time-step weights (``shared/research/paper.md`` section 9: the grey-theory recipe is not
+in our copy; this is the documented reconstruction):
+
+* ``uniform``: :math:`w_i = 1/n`;
+* ``given``: user weights, normalised to sum 1;
+* ``whitening``: user "regularized whitening values" :math:`x_i` (one per step, the
+  whitenization of grey numbers): :math:`w_i = x_i / \\sum_j x_j`;
+* ``response``: whitening from the current design's responses, :math:`x_i = |J_i|`;
+* ``response_linear``: the linear whitenization weight function
+  :math:`x_i = (|J_i| - \\min|J|)/(\\max|J| - \\min|J|)`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import solvers
+
+WEIGHTS = ("uniform", "given", "whitening", "response", "response_linear")
+
+
+@dataclass
+class LoadCase:
+    """One ESL load case: the frozen force F_i (a local Q array), voltage, state, weight."""
+
+    step: int
+    time: float
+    voltage: float
+    force: np.ndarray
+    q: np.ndarray
+    weight: float = 1.0
+    integrator_mismatch: float = 0.0
+
+
+def equivalent_static_loads(dyn_solver, traj, steps) -> list[LoadCase]:
+    """ESL load cases at output steps ``steps`` of a trajectory (``dynamics.integrate``).
+
+    Uses a static Newton solver on the same model to evaluate
+    :math:`f_{int}(q_i) - f_{ext}(t_i)` with the same constraints.
+    """
+    model = dyn_solver.model
+    static = solvers.NewtonSolver(model, _bc_dofs(dyn_solver))
+    static.set_bc_values(dyn_solver.bc_values)
+    cases = []
+    for i in steps:
+        t_i = traj.t[i]
+        model.voltage.value = dyn_solver.program(t_i)
+        static.x.array[:] = traj.q[i]
+        model.space.q.x.scatter_forward()
+        R = static.residual()
+        force = R.array.copy()
+        force[static.bc_local] = 0.0
+        # the integrator's own M a + C v, for the record
+        ma = R.duplicate()
+        a = R.duplicate()
+        a.array[:] = traj.a[i][: len(a.array)]
+        dyn_solver.M.mult(a, ma)
+        if dyn_solver.C is not None:
+            v = R.duplicate()
+            v.array[:] = traj.v[i][: len(v.array)]
+            cv = R.duplicate()
+            dyn_solver.C.mult(v, cv)
+            ma.axpy(1.0, cv)
+        inert = ma.array.copy()
+        inert[static.bc_local] = 0.0
+        scale = np.linalg.norm(inert)
+        mismatch = float(np.linalg.norm(force + inert) / scale) if scale > 0 else 0.0
+        cases.append(LoadCase(i, t_i, float(model.voltage.value), force, traj.q[i].copy(),
+                              1.0, mismatch))
+        for vec in (R, ma, a):
+            vec.destroy()
+    return cases
+
+
+def _bc_dofs(solver) -> np.ndarray:
+    return solver.bc_local
+
+
+def time_step_weights(kind: str, responses=None, values=None) -> np.ndarray:
+    """Weights of the ESL load cases (see the module docstring); they sum to 1."""
+    if kind == "uniform":
+        x = np.ones(len(responses if responses is not None else values))
+    elif kind in ("given", "whitening"):
+        x = np.asarray(values, dtype=float)
+    elif kind == "response":
+        x = np.abs(np.asarray(responses, dtype=float))
+    elif kind == "response_linear":
+        r = np.abs(np.asarray(responses, dtype=float))
+        span = r.max() - r.min()
+        x = (r - r.min()) / span if span > 0 else np.ones_like(r)
+    else:
+        raise ValueError(f"unknown weights '{kind}' (expected one of {WEIGHTS})")
+    if (x < 0).any() or x.sum() <= 0:
+        raise ValueError(f"time-step weights must be non-negative and not all zero, got {x}")
+    return x / x.sum()
