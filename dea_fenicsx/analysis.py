@@ -215,7 +215,7 @@ def build(scene: Scene, log: Callable[[str], None] | None = None) -> Setup:
         space, H, material, quadrature_degree=plate["quadrature_degree"],
         thickness_points=plate["thickness_points"],
         electrode="levelset" if el["type"] != "full" or
-        scene["scene"]["analysis"] == "optimize" else "full",
+        scene["scene"]["analysis"] in ("optimize", "optimize_dynamic") else "full",
         heaviside_width=width, heaviside_floor=el["heaviside_floor"],
         edge_loads=edge_loads, point_loads=point_loads)
     t2 = time.perf_counter()

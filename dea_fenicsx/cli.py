@@ -68,6 +68,8 @@ def _run(args) -> int:
         return EXIT_INPUT
     if scene["scene"]["analysis"] == "optimize":
         return _optimize(setup, out, log, args.resume, t0)
+    if scene["scene"]["analysis"] in ("dynamic", "optimize_dynamic"):
+        return _dynamic(setup, out, log, t0)
     outcome = analysis.solve(setup, log, newton_log)
     comm = MPI.COMM_WORLD
     tmp = comm.bcast(out.parent / f".{out.name}.partial-{os.getpid()}" if comm.rank == 0
@@ -144,6 +146,71 @@ def _optimize(setup, out: Path, log, resume: bool, t0: float) -> int:
               f"({time.perf_counter() - t0:.1f} s) -> {out}; objective {J:.6e}, "
               f"electrode fraction {outcome.electrode_fraction:.4f}")
     return EXIT_OK if outcome.status == "converged" else EXIT_STOPPED
+
+
+def _dynamic(setup, out: Path, log, t0: float) -> int:
+    """Dynamic analysis, or the ESL dynamic optimization; results renamed into ``out``."""
+    from . import analysis, dynamics, esl
+
+    comm = MPI.COMM_WORLD
+    extra, opt = {}, None
+    if setup.scene["scene"]["analysis"] == "optimize_dynamic":
+        opt, hist = esl.optimize_dynamic(setup, log)
+        h = opt.history
+        extra["optimization"] = {"method": opt.opt["method"], "objective": opt.opt["objective"],
+                                 "probes": opt.opt["probes"], "history": h.__dict__,
+                                 "esl": hist, "iterations": len(h.objective)}
+    try:
+        solver, traj, _ = dynamics.analyse(setup, log, keep_states=False)
+        status, message = "converged", "converged"
+    except RuntimeError as err:
+        return _fail(str(err))
+    hist = {"t": traj.t, "voltage": traj.voltage, "probes": traj.probes,
+            "velocity": traj.velocity, "kinetic_energy": traj.kinetic,
+            "potential_energy": traj.potential}
+    final = {n: {"at": [p["at"][0], p["at"][1]], "displacement": traj.probes[n][-1],
+                 "velocity": traj.velocity[n][-1]}
+             for n, p in zip(setup.probes, setup.scene["probe"], strict=True)}
+    outcome = analysis.Outcome(setup, status, message, [], final, hist, setup.model.energies(),
+                               setup.model.electrode_area(),
+                               {"dynamics": traj.seconds, "newton_iterations": traj.newton_iterations,
+                                "step_cuts": traj.cuts})
+    tmp = comm.bcast(out.parent / f".{out.name}.partial-{os.getpid()}" if comm.rank == 0
+                     else None)
+    try:
+        if comm.rank == 0:
+            tmp.mkdir(parents=True, exist_ok=False)
+        comm.barrier()
+        write_outputs(outcome, tmp, log, extra)
+        if comm.rank == 0:
+            if setup.scene["output"]["figures"]:
+                from . import figures
+                for n in traj.probes:
+                    u = np.array(traj.probes[n])
+                    figures.line_plot(tmp / f"history_{n}.png",
+                                      [(f"u_{c}", traj.t, u[:, i]) for i, c in enumerate("xyz")],
+                                      xlabel="t [s]", ylabel="displacement [m]",
+                                      title=f"probe {n}")
+                if opt is not None:
+                    np.savez(tmp / "design.npz", knots=opt.rbf.knots, alpha=opt.alpha,
+                             alpha_initial=opt.alpha0, shape_parameter=opt.rbf.c)
+                    _optimization_figures(opt, tmp, setup.scene["output"]["figures"])
+            if out.exists():
+                shutil.rmtree(out)
+            tmp.rename(out)
+        comm.barrier()
+    finally:
+        if comm.rank == 0 and tmp.exists():
+            shutil.rmtree(tmp)
+    if comm.rank == 0:
+        print(f"{setup.scene.name}: {setup.scene['scene']['analysis']} done "
+              f"({time.perf_counter() - t0:.1f} s) -> {out}")
+    return EXIT_OK
+
+
+def _fail(message: str) -> int:
+    print(f"stopped: {message}", file=sys.stderr)
+    return EXIT_STOPPED
 
 
 def _optimization_figures(opt, directory: Path, which) -> None:

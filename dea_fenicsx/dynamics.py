@@ -318,3 +318,49 @@ def integrate(solver: GeneralizedAlphaSolver, t_end: float, dt: float, probes=No
             f"Newton its so far {traj.newton_iterations}")
     traj.seconds = time.perf_counter() - t0
     return traj
+
+
+def program_from_scene(scene) -> VoltageProgram:
+    """The voltage programme of a scene's [voltage] section."""
+    v = scene["voltage"]
+    return VoltageProgram(v["program"], v["value"], v["frequency"], v["offset"], v["ramp_time"],
+                          tuple(v["table_time"]), tuple(v["table_value"]))
+
+
+def analyse(setup, log=None, keep_states: bool = True):
+    """Dynamic analysis of a built scene: the static stages before the voltage (prestretch,
+    loads; then the voltage Phi(0) if it is not zero), then generalized-alpha to t_end.
+
+    Returns (solver, trajectory, static_state) with probe displacements measured from the
+    state at t = 0.
+    """
+    import dataclasses
+
+    log = log or (lambda _m: None)
+    sc = setup.scene
+    dyn = sc["dynamics"]
+    program = program_from_scene(sc)
+    static = solvers.NewtonSolver(setup.model, setup.bc_dofs, setup.newton_options)
+    for st in setup.stages:
+        if st.name == "voltage":
+            if program(0.0) == 0.0:
+                continue
+            st = dataclasses.replace(st, voltage=(0.0, program(0.0)))
+        res = solvers.run_stage(static, st, log=log)
+        if res.status != solvers.STATUS_OK:
+            raise RuntimeError(f"initial static stage '{st.name}' failed: {res.message}")
+    q0 = static.x.array.copy()
+    rayleigh = ((dyn["rayleigh_mass"], dyn["rayleigh_stiffness"])
+                if dyn["damping"] == "rayleigh" else (0.0, 0.0))
+    params = (AlphaParameters.newmark() if dyn["integrator"] == "newmark"
+              else AlphaParameters.from_rho(dyn["rho_inf"]))
+    solver = GeneralizedAlphaSolver(setup.model, setup.bc_dofs, params, program, rayleigh,
+                                    setup.newton_options)
+    solver.set_bc_values(static.bc_values)
+    static.x.copy(solver.q_n)
+    names = list(setup.probes)
+    base = dict(zip(names, setup.space.evaluate(np.array([setup.probes[n] for n in names])),
+                    strict=True)) if names else {}
+    traj = integrate(solver, dyn["t_end"], dyn["dt"], setup.probes, base, log, keep_states,
+                     dyn["max_cuts"])
+    return solver, traj, q0

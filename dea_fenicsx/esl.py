@@ -110,3 +110,75 @@ def time_step_weights(kind: str, responses=None, values=None) -> np.ndarray:
     if (x < 0).any() or x.sum() <= 0:
         raise ValueError(f"time-step weights must be non-negative and not all zero, got {x}")
     return x / x.sum()
+
+
+def optimize_dynamic(setup, log=None):
+    """ESL-based dynamic electrode optimization (the outer/inner loop).
+
+    Outer cycle k: dynamic analysis of design k; ESL load cases at the chosen steps with
+    their weights; ``inner_iterations`` of the static multi-load-case optimization
+    (``optimizer.Optimizer`` with those cases); stop when the level set at the vertices
+    changes by less than ``design_tolerance`` (relative, max norm) between cycles.  Each
+    cycle also records the true dynamic objective :math:`\\sum_i w_i J(q_i)` of the
+    analysed design (the ESL objective is only its static surrogate).
+
+    Returns (optimizer, log dict); the log holds the coefficients after every cycle
+    (``alpha``, the first entry the initial design).
+    """
+    from . import dynamics, optimizer
+
+    log = log or (lambda _m: None)
+    e = setup.scene["esl"]
+    opt = optimizer.Optimizer(setup, log)
+    history = {"outer": [], "inner_iterations": [], "dynamic_objective": [], "weights": [],
+               "design_change": [], "t_dynamic": [], "t_inner": [], "esl_mismatch": [],
+               "alpha": [opt.alpha.tolist()]}
+    phi_old = opt.E @ opt.alpha
+    for k in range(e["max_outer"]):
+        import time as _time
+
+        t0 = _time.perf_counter()
+        opt.set_design(opt.alpha)
+        solver, traj, _ = dynamics.analyse(setup, keep_states=True)
+        t1 = _time.perf_counter()
+        steps = list(e["steps"]) or list(range(1, len(traj.t)))
+        cases = equivalent_static_loads(solver, traj, steps)
+        obj = opt.objectives[0]
+        responses = []
+        for c in cases:
+            setup.space.q.x.array[:] = c.q
+            setup.space.q.x.scatter_forward()
+            setup.space.prolong()
+            responses.append(obj.value_and_gradient(setup.space, opt._baseline())[0])
+        w = time_step_weights(e["weights"], responses, e["values"] or None)
+        for c, wi in zip(cases, w, strict=True):
+            c.weight = float(wi)
+        J_dyn = float(np.dot(w, responses))
+        opt.set_load_cases(cases)
+        opt.opt["max_iterations"] = opt.iteration + e["inner_iterations"]
+        opt.run()
+        t2 = _time.perf_counter()
+        phi_new = opt.E @ opt.alpha
+        change = float(opt.comm.allreduce(np.abs(phi_new - phi_old).max(), op=_max()) /
+                       max(opt.comm.allreduce(np.abs(phi_old).max(), op=_max()), 1e-300))
+        phi_old = phi_new
+        for key, val in (("outer", k), ("inner_iterations", e["inner_iterations"]),
+                         ("dynamic_objective", J_dyn), ("weights", w.tolist()),
+                         ("design_change", change), ("t_dynamic", t1 - t0),
+                         ("t_inner", t2 - t1),
+                         ("esl_mismatch", [c.integrator_mismatch for c in cases]),
+                         ("alpha", opt.alpha.tolist())):
+            history[key].append(val)
+        log(f"outer {k}: dynamic objective {J_dyn:.6e}, {e['inner_iterations']} inner "
+            f"iterations, design change {change:.2e}, dynamic analysis {t1 - t0:.1f} s, "
+            f"inner loop {t2 - t1:.1f} s")
+        if change < e["design_tolerance"]:
+            break
+    opt.set_design(opt.alpha)
+    return opt, history
+
+
+def _max():
+    from mpi4py import MPI
+
+    return MPI.MAX

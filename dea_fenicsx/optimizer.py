@@ -99,6 +99,7 @@ class Optimizer:
         v_scene = sc["voltage"]["value"]
         self.cases = [(float(c["voltage"]), float(c["weight"])) for c in self.opt["load_cases"]] \
             or [(v_scene, 1.0)]
+        self.case_forces = [None] * len(self.cases)  # frozen ESL forces (local Q arrays)
         self.q_last = [None] * len(self.cases)
         self.history = History()
         self.iteration = 0
@@ -131,6 +132,13 @@ class Optimizer:
         return self.comm.allreduce(self.E.T @ dphi[: self.n_owned], op=self._mpi_sum)
 
     # -- one state solve ---------------------------------------------------------------
+    def set_load_cases(self, cases) -> None:
+        """Replace the load cases by ESL cases (``esl.LoadCase``: voltage, weight, frozen
+        force, dynamic state used as the warm start)."""
+        self.cases = [(c.voltage, c.weight) for c in cases]
+        self.case_forces = [c.force for c in cases]
+        self.q_last = [c.q.copy() for c in cases]
+
     def solve_state(self, case: int = 0) -> int:
         """Solve load case ``case`` for the current design; returns Newton iterations.
 
@@ -142,6 +150,7 @@ class Optimizer:
 
         setup, solver = self.setup, self.solver
         voltage = self.cases[case][0]
+        solver.set_extra_force(self.case_forces[case])
         its0 = solver.iterations
         if self.q_last[case] is not None:
             solver.x.array[:] = self.q_last[case]

@@ -74,8 +74,10 @@ SECTIONS: dict[str, list[Key]] = {
         Key("name", (str,), REQUIRED, "-", "Scene name (used in result files)."),
         Key("description", (str,), "", "-", "Free text."),
         Key("analysis", (str,), "static", "-",
-            "What to run: a static analysis, or the electrode optimization ([optimization], "
-            "[levelset]).", choices=("static", "optimize")),
+            "What to run: a static analysis, the static electrode optimization "
+            "([optimization], [levelset]), a dynamic analysis ([dynamics]), or the dynamic "
+            "electrode optimization by equivalent static loads ([esl]).",
+            choices=("static", "optimize", "dynamic", "optimize_dynamic")),
     ],
     "geometry": [
         Key("type", (str,), "rectangle", "-",
@@ -154,6 +156,48 @@ SECTIONS: dict[str, list[Key]] = {
         Key("value", _num, 0.0, "V", "Final voltage Phi across the film (ramped from 0)."),
         Key("steps", (int,), 10, "-", "Initial number of voltage steps (cut on divergence).",
             check=lambda v: None if v >= 1 else "an integer >= 1"),
+        Key("program", (str,), "ramp", "-",
+            "Dynamics: Phi(t) = value ('constant'), value * min(t/ramp_time, 1) ('ramp'), "
+            "offset + value sin(2 pi frequency t) ('sine'), or interpolated ('table').",
+            choices=("constant", "ramp", "sine", "table")),
+        Key("frequency", _num, 1.0, "Hz", "Dynamics: frequency of the sine.", check=_positive),
+        Key("offset", _num, 0.0, "V", "Dynamics: offset of the sine."),
+        Key("ramp_time", _num, 1.0, "s", "Dynamics: duration of the ramp.", check=_positive),
+        Key("table_time", (list,), [], "s", "Dynamics: times of the table (increasing)."),
+        Key("table_value", (list,), [], "V", "Dynamics: voltages of the table."),
+    ],
+    "dynamics": [
+        Key("t_end", _num, 1.0, "s", "End time of the analysis (from t = 0).", check=_positive),
+        Key("dt", _num, 0.1, "s", "Time step (and output interval); cut on divergence.",
+            check=_positive),
+        Key("integrator", (str,), "generalized_alpha", "-",
+            "Time integrator (Newmark = average acceleration).",
+            choices=("generalized_alpha", "newmark")),
+        Key("rho_inf", _num, 0.8, "-", "Spectral radius at infinite frequency, in [0, 1].",
+            check=lambda v: None if 0 <= v <= 1 else "a number in [0, 1]"),
+        Key("damping", (str,), "none", "-", "Damping model: none or Rayleigh C = a_M M + a_K K0.",
+            choices=("none", "rayleigh")),
+        Key("rayleigh_mass", _num, 0.0, "1/s", "Rayleigh a_M.", check=_nonneg),
+        Key("rayleigh_stiffness", _num, 0.0, "s", "Rayleigh a_K (K0: initial tangent).",
+            check=_nonneg),
+        Key("max_cuts", (int,), 6, "-", "Halvings of a failing time step.",
+            check=lambda v: None if v >= 0 else "an integer >= 0"),
+    ],
+    "esl": [
+        Key("steps", (list,), [], "-",
+            "Output steps (indices, 0 = t = 0) used as ESL load cases; [] = all but t = 0."),
+        Key("weights", (str,), "uniform", "-",
+            "Time-step weights: uniform, given (values), whitening (regularized whitening "
+            "values), response (|J_i|), response_linear (linear whitenization of |J_i|).",
+            choices=("uniform", "given", "whitening", "response", "response_linear")),
+        Key("values", (list,), [], "-", "Weights or whitening values, one per ESL step."),
+        Key("inner_iterations", (int,), 10, "-", "Static optimization iterations per outer cycle.",
+            check=lambda v: None if v >= 1 else "an integer >= 1"),
+        Key("max_outer", (int,), 10, "-", "Outer cycles (dynamic analysis + ESL + inner loop).",
+            check=lambda v: None if v >= 1 else "an integer >= 1"),
+        Key("design_tolerance", _num, 1e-3, "-",
+            "Stop when the level set changes by less than this (relative, max norm).",
+            check=_positive),
     ],
     "loads": [
         Key("steps", (int,), 10, "-", "Initial number of mechanical load steps.",
@@ -482,7 +526,25 @@ def _check_consistency(data: dict, path: Path | None) -> Path | None:
         inside(p["at"], f"probe[{i}].at")
     if data["prestretch"]["mode"] != "none" and data["prestretch"]["stretch"] == 1.0:
         raise SceneError("prestretch.stretch: a prestretch mode needs a stretch != 1")
-    if data["scene"]["analysis"] == "optimize":
+    if data["scene"]["analysis"] in ("dynamic", "optimize_dynamic"):
+        v = data["voltage"]
+        if v["program"] == "table" and (len(v["table_time"]) < 2
+                                        or len(v["table_time"]) != len(v["table_value"])):
+            raise SceneError("voltage.table_time: a table needs >= 2 times and as many values")
+        d = data["dynamics"]
+        if d["dt"] > d["t_end"]:
+            raise SceneError(f"dynamics.dt: expected a step below t_end = {d['t_end']}")
+        n_out = round(d["t_end"] / d["dt"])
+        e = data["esl"]
+        for s_ in e["steps"]:
+            if not isinstance(s_, int) or not 0 <= s_ <= n_out:
+                raise SceneError(f"esl.steps: expected output step indices in [0, {n_out}], "
+                                 f"got {e['steps']}")
+        n_cases = len(e["steps"]) or n_out
+        if e["weights"] in ("given", "whitening") and len(e["values"]) != n_cases:
+            raise SceneError(f"esl.values: expected {n_cases} values for weights = "
+                             f"'{e['weights']}', got {len(e['values'])}")
+    if data["scene"]["analysis"] in ("optimize", "optimize_dynamic"):
         o = data["optimization"]
         need = 1 if o["objective"] == "probe_displacement" else 2
         if len(o["probes"]) != need or not all(isinstance(p, str) for p in o["probes"]):
