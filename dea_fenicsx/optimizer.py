@@ -12,7 +12,8 @@ One iteration (the top88 shape: solve, sensitivities, update, convergence check)
 :math:`V_n = -\\hat e_\\lambda - \\ell` with the work density normalised by its maximum,
 the Hamilton-Jacobi equation reduced to :math:`\\dot\\alpha = G^{-1} B(\\alpha)`,
 :math:`B_i = V_n(x_i)|\\nabla\\varphi(x_i)|`, one forward-Euler step
-:math:`\\Delta t = \\tau h_{knots}`, and the volume multiplier :math:`\\ell` by bisection so
+:math:`\\Delta t = \\tau h_{knots}` (:math:`\\tau` halved whenever a step made the
+objective worse), and the volume multiplier :math:`\\ell` by bisection so
 that the electrode fraction moves towards its bound by at most ``volume_step`` per
 iteration.  ``mma``: the method of moving asymptotes (``mmapy``) on the coefficients
 with the chain rule :math:`dJ/d\\alpha = E^T dJ/d\\varphi_v`.
@@ -102,6 +103,7 @@ class Optimizer:
         self.case_forces = [None] * len(self.cases)  # frozen ESL forces (local Q arrays)
         self.q_last = [None] * len(self.cases)
         self.history = History()
+        self.tau = float(self.opt["step"])  # HJ step (knot spacings), halved on a setback
         self.iteration = 0
         self.mma_state = None
         self._mpi_sum = MPI.SUM
@@ -228,7 +230,13 @@ class Optimizer:
             vn[far] = NearestNDInterpolator(self.all_vertices, vn_vertex)(knots[far])
         a = self.rbf.hamilton_jacobi_rate(self.alpha, vn)
         b = self.rbf.hamilton_jacobi_rate(self.alpha, np.ones_like(vn))
-        dt = o["step"] * self.rbf.spacing
+        prev = self.history.objective
+        feasible = o["volume_fraction"] <= 0 or ev["V"] <= o["volume_fraction"] + o["volume_tolerance"]
+        if feasible and prev and (ev["J"] - prev[-1]) * sign < -1e-12 * abs(prev[-1]):
+            # the last step made a feasible design worse: halve the step (damps the
+            # two-design limit cycles a fixed-step HJ update falls into near an optimum)
+            self.tau = max(0.5 * self.tau, 1e-3 * o["step"])
+        dt = self.tau * self.rbf.spacing
         target = o["volume_fraction"]
         if target <= 0:
             return self.alpha + dt * a, dt, 0.0
@@ -301,7 +309,7 @@ class Optimizer:
     # -- checkpoint ----------------------------------------------------------------------
     def save(self, path: Path) -> None:
         """Write the checkpoint (rank 0 writes the shared data; each rank its state)."""
-        data = {"alpha": self.alpha, "iteration": self.iteration,
+        data = {"alpha": self.alpha, "iteration": self.iteration, "tau": self.tau,
                 "history": json.dumps(self.history.__dict__)}
         if self.mma_state is not None:
             data.update({f"mma_{k}": np.asarray(v) for k, v in self.mma_state.items()})
@@ -322,6 +330,7 @@ class Optimizer:
         if int(d["nprocs"]) != self.comm.size:
             raise RuntimeError(f"checkpoint {f} was written by {int(d['nprocs'])} processes")
         self.alpha, self.iteration = d["alpha"], int(d["iteration"])
+        self.tau = float(d["tau"])
         self.history = History(**json.loads(str(d["history"])))
         for k in ("q_pre", "bc_pre"):
             setattr(self, k, d[k] if k in d else None)
