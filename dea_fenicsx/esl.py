@@ -117,8 +117,9 @@ def optimize_dynamic(setup, log=None):
 
     Outer cycle k: dynamic analysis of design k; ESL load cases at the chosen steps with
     their weights; ``inner_iterations`` of the static multi-load-case optimization
-    (``optimizer.Optimizer`` with those cases); stop when the level set at the vertices
-    changes by less than ``design_tolerance`` (relative, max norm) between cycles.  Each
+    (``optimizer.Optimizer`` with those cases); stop when the electrode indicator changes
+    on less than ``design_tolerance`` of the film between cycles (mean of
+    :math:`|H_s^{k+1} - H_s^k|` over the vertices).  Each
     cycle also records the true dynamic objective :math:`\\sum_i w_i J(q_i)` of the
     analysed design (the ESL objective is only its static surrogate).
 
@@ -133,7 +134,17 @@ def optimize_dynamic(setup, log=None):
     history = {"outer": [], "inner_iterations": [], "dynamic_objective": [], "weights": [],
                "design_change": [], "t_dynamic": [], "t_inner": [], "esl_mismatch": [],
                "alpha": [opt.alpha.tolist()]}
-    phi_old = opt.E @ opt.alpha
+    model = setup.model
+    from . import electrode
+
+    def indicator(alpha):
+        return electrode.heaviside_np(opt.E @ alpha, model.heaviside_width, model.heaviside_floor)
+
+    def mean_all(values):
+        return opt.comm.allreduce(float(values.sum()), op=_sum()) / \
+            opt.comm.allreduce(len(values), op=_sum())
+
+    h_old = indicator(opt.alpha)
     for k in range(e["max_outer"]):
         import time as _time
 
@@ -158,10 +169,9 @@ def optimize_dynamic(setup, log=None):
         opt.opt["max_iterations"] = opt.iteration + e["inner_iterations"]
         opt.run()
         t2 = _time.perf_counter()
-        phi_new = opt.E @ opt.alpha
-        change = float(opt.comm.allreduce(np.abs(phi_new - phi_old).max(), op=_max()) /
-                       max(opt.comm.allreduce(np.abs(phi_old).max(), op=_max()), 1e-300))
-        phi_old = phi_new
+        h_new = indicator(opt.alpha)
+        change = mean_all(np.abs(h_new - h_old))  # fraction of the film that changed
+        h_old = h_new
         for key, val in (("outer", k), ("inner_iterations", e["inner_iterations"]),
                          ("dynamic_objective", J_dyn), ("weights", w.tolist()),
                          ("design_change", change), ("t_dynamic", t1 - t0),
@@ -178,7 +188,7 @@ def optimize_dynamic(setup, log=None):
     return opt, history
 
 
-def _max():
+def _sum():
     from mpi4py import MPI
 
-    return MPI.MAX
+    return MPI.SUM

@@ -196,7 +196,8 @@ SECTIONS: dict[str, list[Key]] = {
         Key("max_outer", (int,), 10, "-", "Outer cycles (dynamic analysis + ESL + inner loop).",
             check=lambda v: None if v >= 1 else "an integer >= 1"),
         Key("design_tolerance", _num, 1e-3, "-",
-            "Stop when the level set changes by less than this (relative, max norm).",
+            "Stop when the electrode indicator changes on less than this fraction of the film "
+            "between outer cycles (mean |H_s new - H_s old| over the vertices).",
             check=_positive),
     ],
     "loads": [
