@@ -13,7 +13,6 @@ import tomllib
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from dea_fenicsx import analysis, dynamics, esl, scene, solvers
 
@@ -55,21 +54,21 @@ def kick(solver, setup, amplitude=0.5):
     solver.v_n.array[solver.bc_local] = 0.0
 
 
-def free_vibration(rho_inf, dt, periods, n=8):
+def free_vibration(rho_inf, dt, periods, n=8, amplitude=0.5):
     setup, st = prestretched(n)
     ga = dynamics.GeneralizedAlphaSolver(setup.model, setup.bc_dofs,
                                          dynamics.AlphaParameters.from_rho(rho_inf),
                                          dynamics.VoltageProgram("constant", 0.0))
     ga.set_bc_values(st.bc_values)
     st.x.copy(ga.q_n)
-    kick(ga, setup)
+    kick(ga, setup, amplitude)
     T = 1 / f11()
     return ga, dynamics.integrate(ga, periods * T, dt * T, probes={"O": (0.0, 0.0)},
                                   baseline={"O": np.zeros(3)}, keep_states=False)
 
 
 def test_membrane_frequency():
-    _, traj = free_vibration(1.0, 1 / 40, 3)
+    _, traj = free_vibration(1.0, 1 / 40, 3, amplitude=1e-3)  # small amplitude: linear
     w, t = np.array(traj.probes["O"])[:, 2], np.array(traj.t)
     up = [t[i] - w[i] * (t[i + 1] - t[i]) / (w[i + 1] - w[i])
           for i in range(len(w) - 1) if w[i] < 0 <= w[i + 1]]

@@ -1,7 +1,6 @@
 """ESL optimization: time-step weights, and the outer loop improving the true dynamic
 objective of the planar DEA under a sinusoidal voltage."""
 
-import copy
 import tomllib
 from pathlib import Path
 
