@@ -7,7 +7,8 @@ Semi-discrete equations (ANCF: a constant mass matrix, no velocity-dependent ine
    (r_0 + z_g d)\\, dA\\Big] T,
 
 from the same kinematics (two Gauss points in z integrate it exactly), with Rayleigh
-damping :math:`C = a_M M + a_K K_0` (:math:`K_0` the tangent of the initial state).
+damping :math:`C = a_M M + a_K K_0` (:math:`K_0` the tangent of the initial state) or
+Kelvin-Voigt damping on the Green strain rate (:class:`_KelvinVoigt`).
 
 Generalized-alpha (Chung & Hulbert 1993) with spectral radius :math:`\\rho_\\infty`:
 :math:`\\alpha_m = (2\\rho_\\infty - 1)/(\\rho_\\infty + 1)`,
@@ -113,8 +114,9 @@ class GeneralizedAlphaSolver(solvers.NewtonSolver):
     """
 
     def __init__(self, model, bc_dofs, params: AlphaParameters, program: VoltageProgram,
-                 rayleigh=(0.0, 0.0), options=None):
+                 rayleigh=(0.0, 0.0), options=None, kelvin_voigt: float = 0.0):
         super().__init__(model, bc_dofs, options, prefix="dea_dynamic_")
+        self.kv = _KelvinVoigt(model, kelvin_voigt) if kelvin_voigt > 0 else None
         self.p, self.program = params, program
         self.M = mass_matrix(model)
         self.q_state = self.x  # the model's state vector (alpha-state during assembly)
@@ -164,6 +166,13 @@ class GeneralizedAlphaSolver(solvers.NewtonSolver):
         p = self.p
         a = self._work
         self._accel(x, a)
+        if self.kv is not None:
+            v = F.duplicate()
+            self._velocity(a, v)
+            v.scale(1 - p.alpha_f)
+            v.axpy(p.alpha_f, self.v_n)
+            self.kv.residual(v, F)
+            v.destroy()
         acc = a.copy()
         acc.scale(1 - p.alpha_m)
         acc.axpy(p.alpha_m, self.a_n)
@@ -189,6 +198,8 @@ class GeneralizedAlphaSolver(solvers.NewtonSolver):
         if self.C is not None:
             J.axpy((1 - p.alpha_f) * p.gamma / (p.beta * h), self.C,
                    structure=J.Structure.SUBSET_NONZERO_PATTERN)
+        if self.kv is not None:
+            self.kv.add_tangent(J, 1 - p.alpha_f, (1 - p.alpha_f) * p.gamma / (p.beta * h))
 
     # one step
     def step(self, h: float) -> tuple[bool, int]:
@@ -233,6 +244,84 @@ class GeneralizedAlphaSolver(solvers.NewtonSolver):
         e = 0.5 * Mv.dot(self.v_n)
         Mv.destroy()
         return float(e)
+
+
+class _KelvinVoigt:
+    """Kelvin-Voigt damping on the Green strain rate (Chrono's single-term damping analogue).
+
+    Viscous second Piola-Kirchhoff stress :math:`S_v = 2\\alpha_d\\mu\\dot E`,
+    :math:`\\dot E = \\mathrm{sym}(F^T\\dot F)`, with :math:`\\dot F` built from the velocity
+    fields like :math:`F` from the positions; the force
+    :math:`\\int\\sum_g w_g S_v : \\mathrm{sym}(F^T\\delta F)\\,dA` and its derivatives with
+    respect to the state and the velocity come from UFL.  Shear-type only: a volumetric
+    viscosity with the nearly incompressible bulk modulus would freeze the film.
+    """
+
+    def __init__(self, model, alpha_d: float):
+        import dolfinx.fem as fem
+        import dolfinx.fem.petsc as fp
+
+        space = model.space
+        self.space = space
+        self.vel = fem.Function(space.W)
+        w, W = space.w, space.W
+        r0, d = space.fields
+        split = lambda f: (ufl.as_vector([f[i] for i in range(3)]),  # noqa: E731
+                           ufl.as_vector([f[3 + i] for i in range(3)]))
+        v0, vd = split(self.vel)
+        t0, td = split(ufl.TestFunction(W))
+        dx = ufl.Measure("dx", domain=space.mesh,
+                         metadata={"quadrature_degree": model.quadrature_degree})
+        form = 0
+        for z, wz in kinematics.thickness_rule(model.H, model.thickness_points):
+            F = kinematics.deformation_gradient(r0, d, z)
+            Edot = ufl.sym(F.T * kinematics.deformation_gradient(v0, vd, z))
+            dE = ufl.sym(F.T * kinematics.deformation_gradient(t0, td, z))
+            form += wz * 2 * alpha_d * model.material.mu * ufl.inner(Edot, dE)
+        r = form * dx
+        du = ufl.TrialFunction(W)
+        self.r_form = fem.form(r)
+        self.kw_form = fem.form(ufl.derivative(r, w, du))
+        self.kv_form = fem.form(ufl.derivative(r, self.vel, du))
+        self.rb = fp.create_vector(W)
+        self.Kw = fp.create_matrix(self.kw_form)
+        self.Kv = fp.create_matrix(self.kv_form)
+        self.Qw = self.Qv = None
+
+    def _set_velocity(self, v_q) -> None:
+        if self.space.T is None:
+            v_q.copy(self.vel.x.petsc_vec)
+        else:
+            self.space.T.mult(v_q, self.vel.x.petsc_vec)
+        self.vel.x.scatter_forward()
+
+    def residual(self, v_alpha, F) -> None:
+        """F += T^T r_v(q_alpha, v_alpha)."""
+        import dolfinx.fem.petsc as fp
+        from petsc4py import PETSc
+
+        self._set_velocity(v_alpha)
+        with self.rb.localForm() as loc:
+            loc.set(0.0)
+        fp.assemble_vector(self.rb, self.r_form)
+        self.rb.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        out = F.duplicate()
+        self.space.restrict_vector(self.rb, out)
+        F.axpy(1.0, out)
+        out.destroy()
+
+    def add_tangent(self, J, c_state: float, c_velocity: float) -> None:
+        """J += c_state dr_v/dq + c_velocity dr_v/dv (the velocity of the last residual)."""
+        import dolfinx.fem.petsc as fp
+
+        for K, form in ((self.Kw, self.kw_form), (self.Kv, self.kv_form)):
+            K.zeroEntries()
+            fp.assemble_matrix(K, form)
+            K.assemble()
+        self.Qw = self.space.restrict_matrix(self.Kw, self.Qw)
+        self.Qv = self.space.restrict_matrix(self.Kv, self.Qv)
+        J.axpy(c_state, self.Qw, structure=J.Structure.SUBSET_NONZERO_PATTERN)
+        J.axpy(c_velocity, self.Qv, structure=J.Structure.SUBSET_NONZERO_PATTERN)
 
 
 @dataclass
@@ -352,10 +441,11 @@ def analyse(setup, log=None, keep_states: bool = True):
     q0 = static.x.array.copy()
     rayleigh = ((dyn["rayleigh_mass"], dyn["rayleigh_stiffness"])
                 if dyn["damping"] == "rayleigh" else (0.0, 0.0))
+    kv = dyn["kelvin_voigt"] if dyn["damping"] == "kelvin_voigt" else 0.0
     params = (AlphaParameters.newmark() if dyn["integrator"] == "newmark"
               else AlphaParameters.from_rho(dyn["rho_inf"]))
     solver = GeneralizedAlphaSolver(setup.model, setup.bc_dofs, params, program, rayleigh,
-                                    setup.newton_options)
+                                    setup.newton_options, kelvin_voigt=kv)
     solver.set_bc_values(static.bc_values)
     static.x.copy(solver.q_n)
     names = list(setup.probes)

@@ -1,4 +1,8 @@
-"""Run a static ANCF scene with the independent NumPy reference solver.
+"""Run a static or dynamic ANCF scene with the independent NumPy reference solver.
+
+Dynamic scenes (``scene.analysis = 'dynamic'``): see :func:`run_dynamic` and the
+comment above it (mass matrix, Rayleigh damping and generalized-alpha of
+:mod:`reference_solver`, voltage programme :class:`VoltageProgramme` implemented here).
 
 ``dea-fenicsx run SCENE --solver reference`` lands here.  The scene semantics are those
 of :mod:`dea_fenicsx.analysis` (same mesh, boundary conditions, stages, probes, energies
@@ -153,9 +157,9 @@ def build(scene: Scene, log: Callable[[str], None] | None = None) -> _Setup:
     """Mesh, reference problem, Dirichlet DOFs and stages of a static ANCF scene."""
     log = log or (lambda _m: None)
     t0 = time.perf_counter()
-    if scene["scene"]["analysis"] != "static":
-        raise SceneError(f"scene.analysis: the reference solver runs only 'static' scenes, "
-                         f"got {scene['scene']['analysis']!r}")
+    if scene["scene"]["analysis"] not in ("static", "dynamic"):
+        raise SceneError(f"scene.analysis: the reference solver runs only 'static' and "
+                         f"'dynamic' scenes, got {scene['scene']['analysis']!r}")
     plate = scene["plate"]
     if plate["variant"] != "ancf":
         raise SceneError(f"plate.variant: the reference solver implements only the 'ancf' "
@@ -643,11 +647,18 @@ def main(scene: Scene, out: Path, log: Callable[[str], None] | None = None) -> i
     out = Path(out)
     t0 = time.perf_counter()
     try:
-        result, fields = run_scene(scene, log)
+        if scene["scene"]["analysis"] == "dynamic":
+            result, fields = run_dynamic(scene, log)
+        else:
+            result, fields = run_scene(scene, log)
     except SceneError as err:
         import sys
         print(f"error: {err}", file=sys.stderr)
         return EXIT_INPUT
+    except RuntimeError as err:     # a dynamic scene whose initial static stages failed
+        import sys
+        print(f"stopped: {err}", file=sys.stderr)
+        return EXIT_STOPPED
     t1 = time.perf_counter()
     tmp = out.parent / f".{out.name}.partial-{os.getpid()}"
     try:
@@ -667,6 +678,10 @@ def main(scene: Scene, out: Path, log: Callable[[str], None] | None = None) -> i
     log(f"wrote {out}")
     probes = ", ".join(f"{n}: u = ({p['displacement'][0]:.4e}, {p['displacement'][1]:.4e}, "
                        f"{p['displacement'][2]:.4e}) m" for n, p in result["probes"].items())
+    if scene["scene"]["analysis"] == "dynamic" and result["status"] == STATUS_OK:
+        print(f"{scene.name}: dynamic done ({time.perf_counter() - t0:.1f} s, reference "
+              f"solver) -> {out}")
+        return EXIT_OK
     print(f"{scene.name}: {result['status']} ({time.perf_counter() - t0:.1f} s, reference "
           f"solver) -> {out}" + (f"; {probes}" if probes else ""))
     if result["status"] != STATUS_OK:
@@ -674,3 +689,199 @@ def main(scene: Scene, out: Path, log: Callable[[str], None] | None = None) -> i
         print(f"stopped: {result['message']}", file=sys.stderr)
         return EXIT_STOPPED
     return EXIT_OK
+
+
+# ---------------------------------------------------------------------------
+# Dynamics (scene.analysis = 'dynamic')
+# ---------------------------------------------------------------------------
+# The semantics of dynamics.analyse / cli._dynamic, with the mechanics of the reference
+# solver: static stages before the voltage (prestretch, loads; a voltage stage to Phi(0)
+# only if Phi(0) != 0), then generalized-alpha (or Newmark) from rest with the reference
+# solver's consistent mass matrix (in-plane rule of quadrature degree
+# plate.quadrature_degree + 2, two points in z), Rayleigh damping C = a_M M + a_K K0 (K0 the
+# reference tangent at the initial state), its own Newton loop (rs.alpha_step), output every
+# dynamics.dt, a failing step halved at most dynamics.max_cuts times.  Probe displacements
+# are measured from the state at t = 0.
+@dataclasses.dataclass(frozen=True)
+class VoltageProgramme:
+    """Phi(t) from the scene's [voltage] section (implemented here, independently)."""
+
+    kind: str
+    value: float
+    frequency: float = 1.0
+    offset: float = 0.0
+    ramp_time: float = 1.0
+    table_time: tuple = ()
+    table_value: tuple = ()
+
+    @classmethod
+    def from_scene(cls, scene: Scene) -> VoltageProgramme:
+        v = scene["voltage"]
+        return cls(v["program"], float(v["value"]), float(v["frequency"]), float(v["offset"]),
+                   float(v["ramp_time"]), tuple(float(x) for x in v["table_time"]),
+                   tuple(float(x) for x in v["table_value"]))
+
+    def __call__(self, t: float) -> float:
+        t = float(t)
+        if self.kind == "constant":
+            return self.value
+        if self.kind == "ramp":
+            return self.value * min(1.0, max(0.0, t / self.ramp_time))
+        if self.kind == "sine":
+            return self.offset + self.value * float(np.sin(2.0 * np.pi * self.frequency * t))
+        if self.kind == "table":
+            tt, vv = self.table_time, self.table_value
+            if t <= tt[0]:
+                return vv[0]
+            if t >= tt[-1]:
+                return vv[-1]
+            k = np.searchsorted(tt, t, side="right").item() - 1
+            w = (t - tt[k]) / (tt[k + 1] - tt[k])
+            return (1.0 - w) * vv[k] + w * vv[k + 1]
+        raise SceneError(f"voltage.program: unknown programme {self.kind!r}")
+
+
+def run_dynamic(scene: Scene, log: Callable[[str], None] | None = None):
+    """Solve a validated dynamic ANCF scene; returns (result dict, nodal fields dict)."""
+    from . import __version__
+
+    log = log or (lambda _m: None)
+    if scene["scene"]["analysis"] != "dynamic":
+        raise SceneError("run_dynamic needs scene.analysis = 'dynamic'")
+    setup = build(scene, log)
+    pb = setup.problem
+    dyn, plate = scene["dynamics"], scene["plate"]
+    program = VoltageProgramme.from_scene(scene)
+    names = list(setup.probes)
+    located = locate(setup.points, setup.cells, np.array([setup.probes[n] for n in names])) \
+        if names else []
+
+    # static stages before the voltage
+    t0 = time.perf_counter()
+    stages = []
+    for st in setup.stages:
+        if st.name == "voltage":
+            if program(0.0) == 0.0:
+                continue
+            st = dataclasses.replace(st, voltage=(0.0, program(0.0)))
+        st.max_cuts = scene["solver"]["max_cuts"]
+        stages.append(st)
+    setup.stages = stages
+    q = setup.q0.copy()
+    _apply(setup, 0.0, 0.0)
+    stage_results = []
+    for st in stages:
+        q, res = _run_stage(setup, st, q, lambda _q: {}, log)
+        stage_results.append(res)
+        if res.status != STATUS_OK:
+            raise RuntimeError(f"initial static stage '{st.name}' failed: {res.message}")
+    lf = 1.0 if any(st.name == "load" for st in stages) else 0.0
+    t_static = time.perf_counter() - t0
+
+    # mass, damping, scheme
+    t1 = time.perf_counter()
+    n_mass = (plate["quadrature_degree"] + 2 + 2) // 2
+    M = rs.mass_matrix(pb, scene["material"]["density"], n_gauss=n_mass, n_gauss_z=2)
+    C = None
+    if dyn["damping"] == "rayleigh":
+        _, _, K0 = rs.assemble(pb, q, 1.0)      # at the initial state and its loads
+        C = rs.rayleigh_damping(M, K0, dyn["rayleigh_mass"], dyn["rayleigh_stiffness"])
+    scheme = (rs.AlphaScheme.newmark() if dyn["integrator"] == "newmark"
+              else rs.AlphaScheme.generalized_alpha(dyn["rho_inf"]))
+    free = np.setdiff1d(np.arange(pb.num_dofs), setup.d_idx)
+    atol = rs._default_atol(pb)
+    max_it = scene["solver"]["max_iterations"]
+
+    base = evaluate(setup, q, located) if names else np.zeros((0, 3))
+    hist = {"t": [], "voltage": [], "probes": {n: [] for n in names},
+            "velocity": {n: [] for n in names}, "kinetic_energy": [], "potential_energy": []}
+    v = np.zeros_like(q)
+    a = np.zeros_like(q)
+    t_n = 0.0
+
+    def record():
+        phi_t = program(t_n)
+        hist["t"].append(t_n)
+        hist["voltage"].append(phi_t)
+        if names:
+            r = evaluate(setup, q, located)
+            w = _evaluate(setup.points, setup.cells, v, located)
+            for i, n in enumerate(names):
+                hist["probes"][n].append((r[i] - base[i]).tolist())
+                hist["velocity"][n].append(w[i].tolist())
+        hist["kinetic_energy"].append(float(0.5 * v @ (M @ v)))
+        _apply(setup, phi_t, lf)
+        hist["potential_energy"].append(energies(setup, q)["total"])
+
+    record()
+    dt, max_cuts = dyn["dt"], dyn["max_cuts"]
+    n_out = round((dyn["t_end"] - t_n) / dt)
+    its_total, cuts_total, steps = 0, 0, 0
+    status, message = STATUS_OK, "converged"
+    for _k in range(n_out):
+        target = t_n + dt
+        h, cuts = dt, 0
+        t_sub = t_n
+        failed = False
+        while t_sub < target - 1e-12 * dt:
+            h = min(h, target - t_sub)
+            _apply(setup, 0.0, lf)
+            step = rs.alpha_step(pb, M, C, scheme, q, v, a, h,
+                                 program(t_sub + (1.0 - scheme.alpha_f) * h), setup.d_idx,
+                                 free, atol=atol, max_iter=max_it)
+            its_total += step.iterations
+            if step.converged:
+                q, v, a = step.q, step.v, step.a
+                t_sub += h
+                steps += 1
+                continue
+            cuts += 1
+            cuts_total += 1
+            h /= 2
+            log(f"  step at t = {t_sub:.6g} s failed; h = {h:.3g} s")
+            if cuts > max_cuts:
+                failed = True
+                break
+        if failed:
+            status = "diverged"
+            message = f"time step failed at t = {t_sub:.6g} s even with h = {h:.3g} s"
+            t_n = t_sub
+            break
+        t_n = target
+        record()
+        log(f"t = {t_n:.5g} s  voltage = {hist['voltage'][-1]:.5g} V  "
+            f"Newton its so far {its_total}")
+    t_dyn = time.perf_counter() - t1
+
+    _apply(setup, program(t_n), lf)
+    final = evaluate(setup, q, located) if names else np.zeros((0, 3))
+    wfin = _evaluate(setup.points, setup.cells, v, located) if names else np.zeros((0, 3))
+    probes = {n: {"at": list(scene["probe"][i]["at"]), "displacement": hist["probes"][n][-1]
+                  if status == STATUS_OK else (final[i] - base[i]).tolist(),
+                  "velocity": wfin[i].tolist()}
+              for i, n in enumerate(names)}
+    st_rows = [{"name": st.name, "status": r.status, "steps": len(r.steps), "cuts": r.cuts,
+                "newton_iterations": r.newton_iterations, "seconds": r.seconds,
+                "last_voltage": r.last_voltage} for st, r in zip(stages, stage_results)]
+    area = electrode_area(setup)
+    result = {
+        "solver": {"name": SOLVER_NAME, "version": __version__, "variant": "ancf",
+                   "numpy": np.__version__,
+                   "quadrature": {"in_plane_points": pb.n_gauss,
+                                  "thickness_points": pb.n_gauss_z,
+                                  "mass_in_plane_points": n_mass, "mass_thickness_points": 2},
+                   "integrator": {"name": dyn["integrator"], **dataclasses.asdict(scheme)}},
+        "scene": {"name": scene.name, "file": str(scene.path) if scene.path else None},
+        "status": status, "message": message,
+        "mesh": {"cells": int(len(setup.cells)), "vertices": int(len(setup.points)),
+                 "unknowns": int(pb.num_dofs)},
+        "probes": probes, "history": hist, "energies": energies(setup, q),
+        "electrode_area": area, "electrode_fraction": area / _mesh_area(setup),
+        "stages": st_rows, "last_converged_voltage": float(pb.voltage),
+        "steps": sum(len(r.steps) for r in stage_results),
+        "newton_iterations": sum(r.newton_iterations for r in stage_results),
+        "timings": {**setup.timings, "static": t_static, "dynamics": t_dyn,
+                    "newton_iterations": its_total, "step_cuts": cuts_total,
+                    "time_steps": steps},
+    }
+    return result, nodal_fields(setup, q)

@@ -87,6 +87,10 @@ __all__ = [
     "assemble",
     "solve",
     "dof_index",
+    "mass_matrix",
+    "AlphaScheme",
+    "rayleigh_damping",
+    "alpha_step",
 ]
 
 _EPS = np.finfo(float).eps
@@ -743,3 +747,186 @@ def _newton_step(problem, q_old, s_old, s_new, d_idx, dvals, free, tol, atol, ma
             return True, q, iters, res_hist
         Kff = K[free][:, free].tocsc()
     return False, None, iters, res_hist
+
+
+# ---------------------------------------------------------------------------
+# Dynamics: consistent mass matrix, Rayleigh damping, generalized-alpha
+# ---------------------------------------------------------------------------
+# (additions; the static API above is unchanged)
+#
+# Mass matrix (same kinematics r = r0 + z d):
+#   T_kin = 1/2 int_A rho int_z |r0_dot + z d_dot|^2 dz dA  =>  M = sum_e M_e,
+#   M_e[(A,i),(B,j)] = delta_ij rho sum_g w_g detJ sum_z w_z (S0_A + z D_A)(S0_B + z D_B),
+# with S0 the ACM mid-plane functions (corner Jacobians included) and D the bilinear
+# director functions of element_kinematics; n_gauss x n_gauss Gauss-Legendre points in the
+# plane and n_gauss_z (default 2, exact: the integrand is quadratic in z) in z.
+#
+# Generalized-alpha (Chung-Hulbert), unknown q_{n+1}:
+#   a_{n+1} = (q_{n+1} - q_n - h v_n) / (beta h^2) - (1/(2 beta) - 1) a_n
+#   v_{n+1} = v_n + h ((1 - gamma) a_n + gamma a_{n+1})
+#   G(q_{n+1}) = R(q_af; Phi(t_n + (1 - af) h)) + M a_am + C v_af = 0   (free DOFs)
+#   x_a = (1 - a) x_{n+1} + a x_n,
+#   dG/dq_{n+1} = (1 - af) K(q_af) + (1 - am)/(beta h^2) M + (1 - af) gamma/(beta h) C.
+def mass_matrix(problem: ReferenceProblem, rho: float, n_gauss: int | None = None,
+                n_gauss_z: int = 2):
+    """Consistent mass matrix (CSR, 12N x 12N) of the ANCF plate, density ``rho`` per
+    reference volume; ``n_gauss`` points per parametric direction (default
+    ``problem.n_gauss``)."""
+    ng = int(problem.n_gauss if n_gauss is None else n_gauss)
+    g1, w1 = _gauss_01(ng)
+    xi, eta = [a.ravel() for a in np.meshgrid(g1, g1, indexing="ij")]
+    w2 = np.outer(w1, w1).ravel()
+    zq, wzq = np.polynomial.legendre.leggauss(int(n_gauss_z))
+    z = 0.5 * problem.H * zq
+    wz = 0.5 * problem.H * wzq
+    ncell = problem.cells.shape[0]
+    M16 = np.empty((ncell, 16, 16))
+    for c in range(ncell):
+        xe = problem.points[problem.cells[c]]
+        _, S0, detJ, N4 = element_kinematics(xe, xi, eta, [0.0])
+        D = np.zeros_like(S0)
+        D[:, 3::4] = N4
+        Phi = S0[:, None, :] + z[None, :, None] * D[:, None, :]        # (G, Z, 16)
+        W = (w2 * detJ)[:, None] * wz[None, :]                         # (G, Z)
+        M16[c] = rho * np.einsum("gz,gzA,gzB->AB", W, Phi, Phi)
+    Me = np.einsum("cAB,ij->cAiBj", M16, np.eye(3)).reshape(ncell, 48, 48)
+    dofs = (12 * problem.cells[:, :, None] + np.arange(12)[None, None, :]).reshape(ncell, 48)
+    rows = np.repeat(dofs[:, :, None], 48, axis=2).ravel()
+    cols = np.repeat(dofs[:, None, :], 48, axis=1).ravel()
+    n = problem.num_dofs
+    return sp.coo_matrix((Me.ravel(), (rows, cols)), shape=(n, n)).tocsr()
+
+
+@dataclass(frozen=True)
+class AlphaScheme:
+    """Coefficients (alpha_m, alpha_f, gamma, beta) of the time integrator."""
+
+    alpha_m: float
+    alpha_f: float
+    gamma: float
+    beta: float
+
+    @staticmethod
+    def generalized_alpha(rho_inf: float) -> AlphaScheme:
+        """Chung-Hulbert coefficients for the spectral radius rho_inf in [0, 1]."""
+        r = float(rho_inf)
+        am = (2.0 * r - 1.0) / (r + 1.0)
+        af = r / (r + 1.0)
+        return AlphaScheme(am, af, 0.5 - am + af, 0.25 * (1.0 - am + af) ** 2)
+
+    @staticmethod
+    def newmark(gamma: float = 0.5, beta: float = 0.25) -> AlphaScheme:
+        """Newmark (trapezoidal by default): alpha_m = alpha_f = 0."""
+        return AlphaScheme(0.0, 0.0, float(gamma), float(beta))
+
+
+def rayleigh_damping(M, K0, a_mass: float, a_stiffness: float):
+    """C = a_M M + a_K K0 (CSR), or None if both coefficients vanish."""
+    if not (a_mass or a_stiffness):
+        return None
+    return (a_mass * M + a_stiffness * K0).tocsr()
+
+
+@dataclass
+class DynamicStepResult:
+    converged: bool
+    q: np.ndarray            # q_{n+1} (input q_n if not converged)
+    v: np.ndarray
+    a: np.ndarray
+    iterations: int
+    residuals: list = field(default_factory=list)
+
+
+def alpha_step(problem: ReferenceProblem, M, C, scheme: AlphaScheme, q_n, v_n, a_n,
+               h: float, voltage: float, d_idx, free, rtol: float = 1e-13,
+               atol: float = 0.0, max_iter: int = 25, stol: float = 1e-14) -> DynamicStepResult:
+    """One generalized-alpha step of size h from (q_n, v_n, a_n) (flat arrays).
+
+    ``problem.voltage`` is set to ``voltage`` (= Phi(t_n + (1 - alpha_f) h)); loads are
+    those in ``problem`` (assembled at load factor 1).  The Dirichlet DOFs ``d_idx`` keep
+    their values of q_n (zero velocity and acceleration there).  Newton (sparse LU on the
+    free DOFs) from the constant-acceleration predictor q_n + h v_n + h^2/2 a_n, until
+    ||G_f|| <= max(rtol ||G_f(predictor)||, atol), or the correction is below
+    stol ||q|| while ||G_f|| <= 1e-8 ||G_f(predictor)|| (round-off).  A non-finite trial
+    state halves the correction (up to 12 times).
+    """
+    am, af, gam, beta = scheme.alpha_m, scheme.alpha_f, scheme.gamma, scheme.beta
+    q_n = np.asarray(q_n, dtype=float)
+    v_n = np.asarray(v_n, dtype=float)
+    a_n = np.asarray(a_n, dtype=float)
+    problem.voltage = float(voltage)
+    c_m = (1.0 - am) / (beta * h * h)
+    c_c = (1.0 - af) * gam / (beta * h)
+
+    def kin(x):
+        a = (x - q_n - h * v_n) / (beta * h * h) - (0.5 / beta - 1.0) * a_n
+        v = v_n + h * ((1.0 - gam) * a_n + gam * a)
+        return a, v
+
+    def state(x):
+        qa = (1.0 - af) * x + af * q_n
+        try:
+            energy, R, K = assemble(problem, qa, 1.0)
+        except (np.linalg.LinAlgError, FloatingPointError, ValueError):
+            return None
+        if not (np.isfinite(energy) and np.all(np.isfinite(R)) and np.all(np.isfinite(K.data))):
+            return None
+        a, v = kin(x)
+        G = R + M @ ((1.0 - am) * a + am * a_n)
+        J = (1.0 - af) * K + c_m * M
+        if C is not None:
+            G = G + C @ ((1.0 - af) * v + af * v_n)
+            J = J + c_c * C
+        return G, J
+
+    x = q_n + h * v_n + 0.5 * h * h * a_n
+    x[d_idx] = q_n[d_idx]
+    st = state(x)
+    fail = DynamicStepResult(False, q_n, v_n, a_n, 0)
+    if st is None:
+        return fail
+    G, J = st
+    rhs = -G[free]
+    G0 = float(np.linalg.norm(rhs))
+    hist = [G0]
+    its = 0
+    while its < max_iter:
+        if hist[-1] <= max(rtol * G0, atol) or G0 == 0.0:
+            a, v = kin(x)
+            return DynamicStepResult(True, x, v, a, its, hist)
+        Jff = J[free][:, free].tocsc()
+        try:
+            dx = spla.splu(Jff).solve(rhs)
+        except RuntimeError:
+            fail.iterations = its
+            return fail
+        if not np.all(np.isfinite(dx)):
+            fail.iterations = its
+            return fail
+        its += 1
+        alpha = 1.0
+        for _ in range(12):
+            x_try = x.copy()
+            x_try[free] += alpha * dx
+            st = state(x_try)
+            if st is not None:
+                break
+            alpha *= 0.5
+        else:
+            fail.iterations = its
+            return fail
+        x = x_try
+        G, J = st
+        rhs = -G[free]
+        res = float(np.linalg.norm(rhs))
+        hist.append(res)
+        if res > max(rtol * G0, atol) and alpha * np.linalg.norm(dx) <= stol * np.linalg.norm(x) \
+                and res <= 1e-8 * G0:
+            a, v = kin(x)
+            return DynamicStepResult(True, x, v, a, its, hist)
+    if hist[-1] <= max(rtol * G0, atol):
+        a, v = kin(x)
+        return DynamicStepResult(True, x, v, a, its, hist)
+    fail.iterations = its
+    fail.residuals = hist
+    return fail

@@ -175,8 +175,11 @@ SECTIONS: dict[str, list[Key]] = {
             choices=("generalized_alpha", "newmark")),
         Key("rho_inf", _num, 0.8, "-", "Spectral radius at infinite frequency, in [0, 1].",
             check=lambda v: None if 0 <= v <= 1 else "a number in [0, 1]"),
-        Key("damping", (str,), "none", "-", "Damping model: none or Rayleigh C = a_M M + a_K K0.",
-            choices=("none", "rayleigh")),
+        Key("damping", (str,), "none", "-",
+            "Damping model: none, Rayleigh C = a_M M + a_K K0, or Kelvin-Voigt "
+            "S_v = 2 alpha_d mu dE/dt.", choices=("none", "rayleigh", "kelvin_voigt")),
+        Key("kelvin_voigt", _num, 0.0, "s", "Kelvin-Voigt retardation time alpha_d.",
+            check=_nonneg),
         Key("rayleigh_mass", _num, 0.0, "1/s", "Rayleigh a_M.", check=_nonneg),
         Key("rayleigh_stiffness", _num, 0.0, "s", "Rayleigh a_K (K0: initial tangent).",
             check=_nonneg),

@@ -8,7 +8,10 @@ Same mesh, element and quadrature on both sides; agreement is required to a rela
 * a planar DEA on a gmsh unstructured quad mesh with a partial electrode and a
   prestretch stage,
 
-and the global residual and tangent agree to round-off at a random state.  The second
+and the global residual and tangent agree to round-off at a random state.  Dynamics:
+the consistent mass matrices agree to round-off on a distorted mesh, and a short
+generalized-alpha run (Rayleigh damping, prestretch, partial electrode) and a Newmark run
+with a table programme agree to 1e-8 (probe histories, velocities, energies).  The second
 half tests the ``dea-fenicsx crosscheck`` command (exit codes 0 / 4 / 2).
 """
 
@@ -367,3 +370,136 @@ def test_crosscheck_unreadable_exit_2(cantilever, tmp_path, capsys):
                                                     "status": "converged", "probes": {}}))
     assert cli.main(["crosscheck", str(ref), str(other)]) == 2
     assert str(other) in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------------
+# dynamics: mass matrix and a short generalized-alpha run
+# ---------------------------------------------------------------------------
+def test_mass_matrices_agree_distorted_mesh():
+    """v^T M w of the two codes (FEniCSx T^T M_b T on Q vs the reference's hand-written
+    consistent mass) to 1e-12 on a distorted quad mesh, quadrature degree q + 2."""
+    from mpi4py import MPI
+
+    from dea_fenicsx import dynamics, kinematics, model as model_mod
+
+    pm = geometry.rectangle(0.0, 0.0, 0.03, 0.02, 4, 3, distortion=0.24, seed=7)
+    H, rho, qdeg = 1.3e-3, 960.0, 5
+    msh = geometry.to_dolfinx(pm, MPI.COMM_WORLD)
+    space = kinematics.plate_space(msh, "ancf")
+    model = model_mod.PlateModel(space, H, model_mod.Material(4.5e4, 4.5e7, "logJ", rho=rho),
+                                 quadrature_degree=qdeg)
+    Mpet = dynamics.mass_matrix(model)
+    indptr, indices, vals = Mpet.getValuesCSR()
+    Mf = sp.csr_matrix((vals, indices, indptr), shape=Mpet.getSize())
+    prob = rs.ReferenceProblem(points=pm.points, cells=pm.cells, H=H, mu=4.5e4, lam=4.5e7,
+                               n_gauss=(qdeg + 2) // 2)
+    Mr = rs.mass_matrix(prob, rho, n_gauss=(qdeg + 2 + 2) // 2)
+    perm = _q_permutation(space, pm.points)
+    g = (12 * perm[:, None] + np.arange(12)).ravel()   # FEniCSx index i -> reference g[i]
+    rng = np.random.default_rng(2)
+    for _ in range(3):
+        v, w = rng.standard_normal((2, prob.num_dofs))
+        a, b = v[g] @ (Mf @ w[g]), v @ (Mr @ w)
+        assert abs(a - b) <= 1e-12 * abs(b)
+    P = sp.csr_matrix((np.ones(len(g)), (g, np.arange(len(g)))), shape=(len(g), len(g)))
+    diff = (P @ Mf @ P.T - Mr).toarray()
+    assert np.abs(diff).max() < 1e-12 * np.abs(Mr.toarray()).max()
+    # the mass of the rigid translation is rho H A
+    t = np.zeros((pm.num_points, 4, 3))
+    t[:, 0, 0] = 1.0
+    t = t.reshape(-1)
+    assert abs(t @ (Mr @ t) - rho * H * pm.area()) < 1e-12 * rho * H * pm.area()
+
+
+def _dynamic_raw(integrator="generalized_alpha"):
+    """planar_dea_dynamic.toml on a 6x6 mesh, a 100 Hz sine over one period (inertia
+    matters: the membrane modes are ~ 240 Hz), Rayleigh damping."""
+    raw = tomllib.loads((SCENES / "planar_dea_dynamic.toml").read_text())
+    raw["scene"]["name"] = "planar_dea_dynamic_small"
+    raw["geometry"]["divisions"] = [6, 6]
+    raw["electrode"]["shape"][0].update(lower=[-0.018, -0.014], upper=[-0.002, 0.014])
+    raw["voltage"].update(value=3000.0, frequency=100.0)
+    raw["dynamics"].update(t_end=0.01, dt=0.001, rho_inf=0.8, integrator=integrator,
+                           damping="rayleigh", rayleigh_mass=20.0, rayleigh_stiffness=1e-5)
+    raw["output"]["figures"] = []
+    return raw
+
+
+@pytest.fixture(scope="module")
+def dynamic_pair(tmp_path_factory):
+    """The small dynamic planar DEA run by both solvers (the CLI's run paths)."""
+    import time
+
+    from dea_fenicsx import analysis
+
+    d = tmp_path_factory.mktemp("dynamic")
+    setup = analysis.build(scene_mod.load(_dynamic_raw()))
+    assert cli._dynamic(setup, d / "fenicsx", lambda _m: None, time.perf_counter()) == 0
+    assert reference_run.main(scene_mod.load(_dynamic_raw()), d / "reference",
+                              lambda _m: None) == 0
+    return d / "fenicsx", d / "reference"
+
+
+def test_dynamic_planar_dea_agrees(dynamic_pair, capsys):
+    a, b = (results.read(p) for p in dynamic_pair)
+    assert b[0]["solver"]["name"] == "dea-fenicsx-reference"
+    rows = crosscheck.compare(a, b, rtol=RTOL, atol=0.0)
+    bad = [r for r in rows if not r["ok"]]
+    assert not bad, crosscheck.format_table(bad)
+    assert not [r for r in rows if r["status"] == "SKIP"], crosscheck.format_table(rows)
+    assert {"history.O", "history.A", "history.B", "history.voltage", "probe.O.ux",
+            "field.displacement", "energy.total"} <= {r["quantity"] for r in rows}
+    ha, hb = a[0]["history"], b[0]["history"]
+    for key in ("t", "voltage", "probes", "velocity", "kinetic_energy", "potential_energy"):
+        assert key in hb
+    assert len(hb["t"]) == 11 and np.allclose(hb["t"], np.linspace(0, 0.01, 11), atol=1e-15)
+    # velocities and energies too (not rows of crosscheck)
+    for n in ("O", "A", "B"):
+        va, vb = np.array(ha["velocity"][n]), np.array(hb["velocity"][n])
+        assert np.abs(va - vb).max() <= RTOL * np.abs(va).max()
+    for key in ("kinetic_energy", "potential_energy"):
+        ea, eb = np.array(ha[key]), np.array(hb[key])
+        assert np.abs(ea - eb).max() <= RTOL * np.abs(ea).max()
+    # inertia matters: the kinetic energy is not small against the variation of the
+    # potential energy (which includes the prestretch energy)
+    assert max(hb["kinetic_energy"]) > 1e-2 * np.ptp(hb["potential_energy"])
+    u = np.array(hb["probes"]["O"])
+    assert np.abs(u[:, 0]).max() > 1e-5
+    # same sub-stepping on both sides (nothing was cut)
+    assert a[0]["timings"]["step_cuts"] == b[0]["timings"]["step_cuts"] == 0
+    assert cli.main(["crosscheck", *map(str, dynamic_pair), "--rtol", "1e-8"]) == 0
+    assert "FAIL" not in capsys.readouterr().out
+
+
+def test_dynamic_newmark_and_voltage_programmes():
+    """Newmark (alpha_m = alpha_f = 0) through the APIs: reference vs FEniCSx probe
+    histories at 1e-8 (3 steps); and the reference's own voltage programmes."""
+    from dea_fenicsx import analysis, dynamics
+
+    raw = _dynamic_raw("newmark")
+    raw["dynamics"].update(t_end=0.003, damping="none")
+    raw["voltage"].update(program="table", table_time=[0.0, 0.001, 0.004],
+                          table_value=[500.0, 3000.0, 0.0])
+    r, _ = reference_run.run_dynamic(scene_mod.load(raw))
+    setup = analysis.build(scene_mod.load(raw))
+    _, traj, _ = dynamics.analyse(setup, keep_states=False)
+    assert [s["name"] for s in r["stages"]] == ["prestretch", "voltage"]   # Phi(0) = 500 V
+    assert r["solver"]["integrator"]["alpha_f"] == 0.0
+    scale = max(np.abs(np.array(traj.probes[n])).max() for n in traj.probes)
+    assert scale > 1e-6
+    for n in traj.probes:
+        assert np.abs(np.array(traj.probes[n]) - np.array(r["history"]["probes"][n])).max() \
+            <= RTOL * scale
+    assert np.allclose(r["history"]["voltage"], traj.voltage, rtol=1e-15, atol=0)
+    # programmes: the reference implementation against the FEniCSx one
+    for prog in ({"program": "constant"}, {"program": "ramp", "ramp_time": 0.02},
+                 {"program": "sine", "offset": 100.0, "frequency": 37.0},
+                 {"program": "table", "table_time": [0.0, 0.01, 0.03],
+                  "table_value": [1.0, 5.0, -2.0]}):
+        raw_p = _dynamic_raw()
+        raw_p["voltage"].update(prog)
+        sc = scene_mod.load(raw_p)
+        mine, theirs = reference_run.VoltageProgramme.from_scene(sc), \
+            dynamics.program_from_scene(sc)
+        for t in np.linspace(-0.005, 0.05, 23):
+            assert abs(mine(t) - theirs(t)) <= 1e-12 * max(abs(theirs(t)), 1.0)

@@ -122,3 +122,23 @@ def test_static_solve_under_esl_returns_the_dynamic_state():
         # |F_i + (M a_i + C v_i)| / |M a_i + C v_i|: a diagnostic of the integrator's
         # balance-point offset, reported with each case
         assert np.isfinite(case.integrator_mismatch)
+
+
+def test_kelvin_voigt_dissipates():
+    """A voltage switched on at t = 0 drives the film in its plane; with Kelvin-Voigt
+    damping (rho_inf = 1, so no numerical dissipation) the total energy, kinetic plus
+    enthalpy at the constant voltage, decreases monotonically, by a finite amount."""
+    setup, st = prestretched(8)
+    ga = dynamics.GeneralizedAlphaSolver(setup.model, setup.bc_dofs,
+                                         dynamics.AlphaParameters.from_rho(1.0),
+                                         dynamics.VoltageProgram("constant", 5000.0),
+                                         kelvin_voigt=2e-3)
+    ga.set_bc_values(st.bc_values)
+    st.x.copy(ga.q_n)
+    traj = dynamics.integrate(ga, 0.01, 0.0005, probes={"O": (0.0, 0.0)},
+                              baseline={"O": np.zeros(3)}, keep_states=False)
+    E = (np.array(traj.kinetic) + np.array(traj.potential))[1:]
+    scale = max(traj.kinetic)
+    assert np.all(np.diff(E) < 1e-9 * scale), np.diff(E).max() / scale
+    assert E[0] - E[-1] > 0.1 * scale
+    assert np.array(traj.probes["O"])[-1, 0] > 0  # the electrode pushes O towards +X
