@@ -71,23 +71,8 @@ def _run(args) -> int:
     if scene["scene"]["analysis"] in ("dynamic", "optimize_dynamic"):
         return _dynamic(setup, out, log, t0)
     outcome = analysis.solve(setup, log, newton_log)
-    comm = MPI.COMM_WORLD
-    tmp = comm.bcast(out.parent / f".{out.name}.partial-{os.getpid()}" if comm.rank == 0
-                     else None)
-    try:
-        if comm.rank == 0:
-            tmp.mkdir(parents=True, exist_ok=False)
-        comm.barrier()
-        write_outputs(outcome, tmp, log)
-        comm.barrier()
-        if comm.rank == 0:
-            if out.exists():
-                shutil.rmtree(out)
-            tmp.rename(out)
-    finally:
-        if comm.rank == 0 and tmp.exists():
-            shutil.rmtree(tmp)
-    if comm.rank != 0:
+    _publish(out, lambda tmp: write_outputs(outcome, tmp, log))
+    if MPI.COMM_WORLD.rank != 0:
         return EXIT_OK if outcome.status == "converged" else EXIT_STOPPED
     probes = ", ".join(f"{n}: u = ({p['displacement'][0]:.4e}, {p['displacement'][1]:.4e}, "
                        f"{p['displacement'][2]:.4e}) m" for n, p in outcome.probes.items())
@@ -175,26 +160,43 @@ def _dynamic(setup, out: Path, log, t0: float) -> int:
                                setup.model.electrode_area(),
                                {"dynamics": traj.seconds, "newton_iterations": traj.newton_iterations,
                                 "step_cuts": traj.cuts})
+
+    def write(tmp: Path) -> None:
+        write_outputs(outcome, tmp, log, extra)
+        if comm.rank != 0:
+            return
+        if setup.scene["output"]["figures"]:
+            from . import figures
+            for n in traj.probes:
+                u = np.array(traj.probes[n])
+                figures.line_plot(tmp / f"history_{n}.png",
+                                  [(f"u_{c}", traj.t, u[:, i]) for i, c in enumerate("xyz")],
+                                  xlabel="t [s]", ylabel="displacement [m]", title=f"probe {n}")
+        if opt is not None:
+            np.savez(tmp / "design.npz", knots=opt.rbf.knots, alpha=opt.alpha,
+                     alpha_initial=opt.alpha0, shape_parameter=opt.rbf.c)
+            _optimization_figures(opt, tmp, setup.scene["output"]["figures"])
+
+    _publish(out, write)
+    if comm.rank == 0:
+        print(f"{setup.scene.name}: {setup.scene['scene']['analysis']} done "
+              f"({time.perf_counter() - t0:.1f} s) -> {out}")
+    return EXIT_OK
+
+
+def _publish(out: Path, write) -> None:
+    """Call ``write(tmp)`` on every process into a fresh ``.<out>.partial-<pid>`` directory
+    and rename it to ``out`` when complete; nothing half-written is left behind."""
+    comm = MPI.COMM_WORLD
     tmp = comm.bcast(out.parent / f".{out.name}.partial-{os.getpid()}" if comm.rank == 0
                      else None)
     try:
         if comm.rank == 0:
             tmp.mkdir(parents=True, exist_ok=False)
         comm.barrier()
-        write_outputs(outcome, tmp, log, extra)
+        write(tmp)
+        comm.barrier()
         if comm.rank == 0:
-            if setup.scene["output"]["figures"]:
-                from . import figures
-                for n in traj.probes:
-                    u = np.array(traj.probes[n])
-                    figures.line_plot(tmp / f"history_{n}.png",
-                                      [(f"u_{c}", traj.t, u[:, i]) for i, c in enumerate("xyz")],
-                                      xlabel="t [s]", ylabel="displacement [m]",
-                                      title=f"probe {n}")
-                if opt is not None:
-                    np.savez(tmp / "design.npz", knots=opt.rbf.knots, alpha=opt.alpha,
-                             alpha_initial=opt.alpha0, shape_parameter=opt.rbf.c)
-                    _optimization_figures(opt, tmp, setup.scene["output"]["figures"])
             if out.exists():
                 shutil.rmtree(out)
             tmp.rename(out)
@@ -202,10 +204,6 @@ def _dynamic(setup, out: Path, log, t0: float) -> int:
     finally:
         if comm.rank == 0 and tmp.exists():
             shutil.rmtree(tmp)
-    if comm.rank == 0:
-        print(f"{setup.scene.name}: {setup.scene['scene']['analysis']} done "
-              f"({time.perf_counter() - t0:.1f} s) -> {out}")
-    return EXIT_OK
 
 
 def _fail(message: str) -> int:
@@ -371,7 +369,7 @@ def main(argv=None) -> int:
                    "(.<out>.partial/) instead of starting again")
     p.add_argument("--solver", choices=("fenicsx", "reference"), default="fenicsx",
                    help="fenicsx (default) or the independent NumPy reference solver "
-                   "(static ANCF scenes; writes the same result format)")
+                   "(static and dynamic ANCF scenes; writes the same result format)")
     p.set_defaults(func=_run)
     p = sub.add_parser("crosscheck", help="compare two results (exchange format)",
                        description="Compare two result directories: probe values and "
