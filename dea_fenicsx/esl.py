@@ -10,8 +10,9 @@ i.e. the inertia and damping forces of the dynamic analysis are frozen as a load
 the electrostatic forces stay design-dependent.  :math:`F_i` is the static residual of
 the dynamic state, which makes the ESL property exact: for the analysed design
 :math:`\\varphi^k`, :math:`q_i` solves :math:`R_i = 0`.  It equals
-:math:`M a_i + C v_i` of the integrator up to generalized-alpha's :math:`O(h^2)` offset of
-the balance point (:math:`t_{n+1-\\alpha_f}`); that mismatch is reported per case.
+:math:`M a_i + C v_i` of the integrator up to generalized-alpha's offset of the balance
+point (:math:`t_{n+1-\\alpha_f}`) and of its acceleration variable; that mismatch is
+reported per case.
 
 Time-step weights (``shared/research/paper.md`` section 9: the grey-theory recipe is not
 in our copy; this is the documented reconstruction):
@@ -56,7 +57,7 @@ def equivalent_static_loads(dyn_solver, traj, steps) -> list[LoadCase]:
     :math:`f_{int}(q_i) - f_{ext}(t_i)` with the same constraints.
     """
     model = dyn_solver.model
-    static = solvers.NewtonSolver(model, _bc_dofs(dyn_solver))
+    static = solvers.NewtonSolver(model, dyn_solver.bc_local)
     static.set_bc_values(dyn_solver.bc_values)
     cases = []
     for i in steps:
@@ -87,10 +88,6 @@ def equivalent_static_loads(dyn_solver, traj, steps) -> list[LoadCase]:
         for vec in (R, ma, a):
             vec.destroy()
     return cases
-
-
-def _bc_dofs(solver) -> np.ndarray:
-    return solver.bc_local
 
 
 def time_step_weights(kind: str, responses=None, values=None) -> np.ndarray:

@@ -460,7 +460,7 @@ def _check_consistency(data: dict, path: Path | None) -> Path | None:
         except (ValueError, OSError) as err:
             raise SceneError(f"geometry.file: {err}") from None
     else:
-        cell_type = g["cell_type"] if g["mesh"] == "structured" or True else None
+        cell_type = g["cell_type"]
         if g["mesh"] == "gmsh" and g["element_size"] > min(g["size"]):
             raise SceneError("geometry.element_size: expected a size below the domain's sides, "
                              f"got {g['element_size']}")
