@@ -69,7 +69,7 @@ def _run(args) -> int:
     if scene["scene"]["analysis"] == "optimize":
         return _optimize(setup, out, log, args.resume, t0)
     if scene["scene"]["analysis"] in ("dynamic", "optimize_dynamic"):
-        return _dynamic(setup, out, log, t0)
+        return _dynamic(setup, out, log, t0, args.resume)
     outcome = analysis.solve(setup, log, newton_log)
     _publish(out, lambda tmp: write_outputs(outcome, tmp, log))
     if MPI.COMM_WORLD.rank != 0:
@@ -133,14 +133,21 @@ def _optimize(setup, out: Path, log, resume: bool, t0: float) -> int:
     return EXIT_OK if outcome.status == "converged" else EXIT_STOPPED
 
 
-def _dynamic(setup, out: Path, log, t0: float) -> int:
-    """Dynamic analysis, or the ESL dynamic optimization; results renamed into ``out``."""
+def _dynamic(setup, out: Path, log, t0: float, resume: bool = False) -> int:
+    """Dynamic analysis, or the ESL dynamic optimization (checkpointed after every outer
+    cycle in ``.<out>.partial/``); results renamed into ``out``."""
     from . import analysis, dynamics, esl
 
     comm = MPI.COMM_WORLD
     extra, opt = {}, None
     if setup.scene["scene"]["analysis"] == "optimize_dynamic":
-        opt, hist = esl.optimize_dynamic(setup, log)
+        work = out.parent / f".{out.name}.partial"
+        if comm.rank == 0:
+            if work.exists() and not resume:
+                shutil.rmtree(work)
+            work.mkdir(parents=True, exist_ok=True)
+        comm.barrier()
+        opt, hist = esl.optimize_dynamic(setup, log, work / "checkpoint.npz", resume)
         h = opt.history
         extra["optimization"] = {"method": opt.opt["method"], "objective": opt.opt["objective"],
                                  "probes": opt.opt["probes"], "history": h.__dict__,
@@ -178,6 +185,8 @@ def _dynamic(setup, out: Path, log, t0: float) -> int:
             _optimization_figures(opt, tmp, setup.scene["output"]["figures"])
 
     _publish(out, write)
+    if opt is not None and comm.rank == 0:
+        shutil.rmtree(out.parent / f".{out.name}.partial", ignore_errors=True)
     if comm.rank == 0:
         print(f"{setup.scene.name}: {setup.scene['scene']['analysis']} done "
               f"({time.perf_counter() - t0:.1f} s) -> {out}")
@@ -365,8 +374,8 @@ def main(argv=None) -> int:
     p.add_argument("--verbose", action="store_true", help="progress and Newton iterations")
     p.add_argument("--no-figures", action="store_true", help="skip the figures (no pyvista)")
     p.add_argument("--resume", action="store_true",
-                   help="optimization: continue from the checkpoint of an interrupted run "
-                   "(.<out>.partial/) instead of starting again")
+                   help="optimizations (static and ESL): continue from the checkpoint of an "
+                   "interrupted run (.<out>.partial/) instead of starting again")
     p.add_argument("--solver", choices=("fenicsx", "reference"), default="fenicsx",
                    help="fenicsx (default) or the independent NumPy reference solver "
                    "(static and dynamic ANCF scenes; writes the same result format)")

@@ -109,7 +109,7 @@ def time_step_weights(kind: str, responses=None, values=None) -> np.ndarray:
     return x / x.sum()
 
 
-def optimize_dynamic(setup, log=None):
+def optimize_dynamic(setup, log=None, checkpoint=None, resume: bool = False):
     """ESL-based dynamic electrode optimization (the outer/inner loop).
 
     Outer cycle k: dynamic analysis of design k; ESL load cases at the chosen steps with
@@ -121,9 +121,15 @@ def optimize_dynamic(setup, log=None):
     analysed design (the ESL objective is only its static surrogate).
 
     Returns (optimizer, log dict); the log holds the coefficients after every cycle
-    (``alpha``, the first entry the initial design).
+    (``alpha``, the first entry the initial design).  With ``checkpoint`` (a path
+    ``.../checkpoint.npz``) the state is saved after every outer cycle, and ``resume``
+    continues from it: the next cycle starts from the saved design, so an interrupted run
+    ends where an uninterrupted one does.
     """
-    from . import dynamics, optimizer
+    import json
+    import time as _time
+
+    from . import dynamics, electrode, optimizer
 
     log = log or (lambda _m: None)
     e = setup.scene["esl"]
@@ -132,7 +138,10 @@ def optimize_dynamic(setup, log=None):
                "design_change": [], "t_dynamic": [], "t_inner": [], "esl_mismatch": [],
                "alpha": [opt.alpha.tolist()]}
     model = setup.model
-    from . import electrode
+    log_file = None if checkpoint is None else checkpoint.with_name("esl_history.json")
+    if resume and checkpoint is not None and opt.load(checkpoint) and log_file.is_file():
+        history = json.loads(log_file.read_text())
+        log(f"resuming the ESL loop after outer cycle {history['outer'][-1]}")
 
     def indicator(alpha):
         return electrode.heaviside_np(opt.E @ alpha, model.heaviside_width, model.heaviside_floor)
@@ -142,9 +151,9 @@ def optimize_dynamic(setup, log=None):
             opt.comm.allreduce(len(values), op=_sum())
 
     h_old = indicator(opt.alpha)
-    for k in range(e["max_outer"]):
-        import time as _time
-
+    converged = bool(history["design_change"]) and \
+        history["design_change"][-1] < e["design_tolerance"]
+    for k in range(len(history["outer"]), 0 if converged else e["max_outer"]):
         t0 = _time.perf_counter()
         opt.set_design(opt.alpha)
         solver, traj, _ = dynamics.analyse(setup, keep_states=True)
@@ -179,6 +188,12 @@ def optimize_dynamic(setup, log=None):
         log(f"outer {k}: dynamic objective {J_dyn:.6e}, {e['inner_iterations']} inner "
             f"iterations, design change {change:.2e}, dynamic analysis {t1 - t0:.1f} s, "
             f"inner loop {t2 - t1:.1f} s")
+        if checkpoint is not None:
+            opt.save(checkpoint)
+            if opt.comm.rank == 0:
+                tmp = log_file.with_suffix(".tmp")
+                tmp.write_text(json.dumps(history))
+                tmp.replace(log_file)
         if change < e["design_tolerance"]:
             break
     opt.set_design(opt.alpha)

@@ -29,7 +29,7 @@ def coarse(name, **opt):
     raw["levelset"].update(knots=[10, 10], holes=[2, 2], hole_radius=4e-3)
     raw["electrode"]["heaviside_width"] = 4e-3
     raw["dynamics"].update(t_end=1.0, dt=0.25)
-    raw["esl"].update(steps=[1, 2, 3, 4], inner_iterations=3, max_outer=3, **opt)
+    raw["esl"].update({"steps": [1, 2, 3, 4], "inner_iterations": 3, "max_outer": 3, **opt})
     raw["output"] = {"figures": [], "fields": False}
     return raw
 
@@ -43,3 +43,18 @@ def test_outer_loop_improves_the_dynamic_objective(name):
     for w in hist["weights"]:
         assert abs(sum(w) - 1) < 1e-12 and len(w) == 4
     assert len(hist["alpha"]) == len(J) + 1
+
+
+def test_outer_loop_resumes(tmp_path):
+    """Killed after 2 outer cycles and resumed, the ESL loop ends where the uninterrupted
+    run does."""
+    ck = tmp_path / "checkpoint.npz"
+    straight = esl.optimize_dynamic(analysis.build(scene.validate(coarse(
+        "planar_dea_dynamic_optimize", max_outer=3, design_tolerance=1e-12))))[1]
+    esl.optimize_dynamic(analysis.build(scene.validate(coarse(
+        "planar_dea_dynamic_optimize", max_outer=2, design_tolerance=1e-12))), None, ck)
+    resumed = esl.optimize_dynamic(analysis.build(scene.validate(coarse(
+        "planar_dea_dynamic_optimize", max_outer=3, design_tolerance=1e-12))), None, ck, True)[1]
+    assert resumed["outer"] == [0, 1, 2]
+    assert np.allclose(resumed["dynamic_objective"], straight["dynamic_objective"], rtol=1e-8)
+    assert np.allclose(resumed["alpha"][-1], straight["alpha"][-1], rtol=1e-8, atol=1e-14)
