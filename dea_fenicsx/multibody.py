@@ -384,3 +384,121 @@ l2 changed by ±5 % (electrically induced in-plane expansion of the plate).
 
 ANALYSIS_TIMES = np.round(np.arange(0.1, 0.3 + 1e-12, 0.02), 12)
 """The paper's analysis window t = 0.1, 0.12, ..., 0.3 s (11 instants, 10 steps)."""
+
+
+def coupler_placement(A, B, l2: float):
+    """Rigid placement (R, c) of a flat coupler plate whose reference mid-line runs along x
+    from (-l2/2, 0) to (l2/2, 0): :math:`r = R X + c` maps those points to A and B when
+    :math:`|B - A| = l_2`, keeps the plate's width direction horizontal
+    (:math:`R e_2 \\perp e_Z`), and c is the midpoint.  Needs a non-vertical AB."""
+    A, B = np.asarray(A, float), np.asarray(B, float)
+    u = (B - A) / np.linalg.norm(B - A)
+    w = np.cross([0.0, 0.0, 1.0], u)
+    if np.linalg.norm(w) < 1e-8:
+        raise ValueError("the coupler line AB is vertical: the width direction is undefined")
+    w /= np.linalg.norm(w)
+    return np.column_stack([u, w, np.cross(u, w)]), 0.5 * (A + B)
+
+
+class QuasiStaticRSSR:
+    """The RSSR mechanism with a DE-plate coupler, quasi-static (no inertia).
+
+    Constraints are exact, by elimination: the spherical joint at A prescribes the plate's
+    position at its node A to the crank tip :math:`A(\\theta_1)`; at B to the rocker tip
+    :math:`B(\\theta_3)`; the idle spin of the plate about AB is removed by the single
+    condition :math:`r_y \\cdot e_Z = 0` at the centre node P (the plate's width line at P
+    stays horizontal; its reaction is a pure moment about AB, which does not move P).  The
+    rocker angle is the extra unknown, fixed by the moment equilibrium of the (massless)
+    rocker, :math:`g(\\theta_3) = t_3(\\theta_3)\\cdot F_B = 0` with :math:`F_B` the joint
+    reaction on the plate at B and :math:`t_3` the rocker tip's tangent; it is solved by
+    the secant method, each evaluation a static plate solve warm-started from the last.
+
+    Args:
+        rssr: the rigid links (:class:`RSSR`); its ``l2`` is the plate's A-B length.
+        model: a ``model.PlateModel`` on a plate mesh of [-l2/2, l2/2] x [-b/2, b/2] with
+            vertices at (+-l2/2, 0) and (0, 0); ANCF variant.
+        options: ``solvers.NewtonOptions``.
+    """
+
+    def __init__(self, rssr: RSSR, model, options=None):
+        from . import solvers
+        from .model import point_dofs, vertex_at
+
+        self.rssr, self.model = rssr, model
+        space = model.space
+        if space.variant != "ancf":
+            raise ValueError("the RSSR coupler needs the ANCF plate (the spin condition is on r_y)")
+        half = rssr.l2 / 2
+        for p in ((-half, 0.0), (half, 0.0), (0.0, 0.0)):
+            if not vertex_at(space.mesh, p):
+                raise ValueError(f"the coupler mesh needs a vertex at {p}")
+        self.dofs_A = np.concatenate([point_dofs(space, (-half, 0.0), "r", c) for c in range(3)])
+        self.dofs_B = np.concatenate([point_dofs(space, (half, 0.0), "r", c) for c in range(3)])
+        self.dof_spin = point_dofs(space, (0.0, 0.0), "r_y", 2)
+        bc = np.concatenate([self.dofs_A, self.dofs_B, self.dof_spin])
+        self.solver = solvers.NewtonSolver(model, bc, options, prefix="dea_rssr_")
+        self.bc_order = self.solver.bc_local  # sorted owned DOFs
+        self.theta3 = None
+
+    def _set_joints(self, theta1: float, theta3: float) -> None:
+        values = self.solver.bc_values.copy()
+        A, B = self.rssr.crank_tip(theta1), self.rssr.rocker_tip(theta3)
+        where = {int(d): i for i, d in enumerate(self.bc_order)}
+        for c in range(3):
+            for dofs, tip in ((self.dofs_A, A), (self.dofs_B, B)):
+                if len(dofs) > c and int(dofs[c]) in where:
+                    values[where[int(dofs[c])]] = tip[c]
+        for d in self.dof_spin:
+            if int(d) in where:
+                values[where[int(d)]] = 0.0
+        self.solver.set_bc_values(values)
+
+    def moment(self, theta1: float, theta3: float) -> float:
+        """:math:`g(\\theta_3) = t_3\\cdot F_B` after a static solve at (theta1, theta3)."""
+        self._set_joints(theta1, theta3)
+        saved = self.solver.x.array.copy()
+        ok, _, reason = self.solver.solve()
+        if not ok:  # retry from the rigid placement between the new joint positions
+            self.solver.x.array[:] = saved
+            self.place(theta1, theta3)
+            ok, _, reason = self.solver.solve()
+        if not ok:
+            raise RuntimeError(f"coupler solve failed at theta1 = {theta1}, theta3 = {theta3} "
+                               f"(SNES reason {reason})")
+        F = self.solver.internal_force()
+        f_B = np.array([F.array[d] for d in self.dofs_B])
+        F.destroy()
+        return float(self.rssr.rocker_tangent(theta3) @ f_B)
+
+    def place(self, theta1: float, theta3: float) -> None:
+        """Put the plate in its rigid placement between the two link tips (a predictor)."""
+        A, B = self.rssr.crank_tip(theta1), self.rssr.rocker_tip(theta3)
+        R, c = coupler_placement(A, B, self.rssr.l2)
+        self.model.space.set_affine(R, c)
+        self.solver.x.array[:] = self.model.space.q.x.array[: len(self.solver.x.array)]
+
+    def solve(self, theta1: float, theta3_guess: float, tol: float = 1e-12,
+              max_it: int = 30) -> float:
+        """Rocker angle of the equilibrium at crank angle ``theta1`` (secant iterations)."""
+        self.place(theta1, theta3_guess)
+        x0, x1 = theta3_guess, theta3_guess + 1e-4
+        g0, g1 = self.moment(theta1, x0), self.moment(theta1, x1)
+        for _ in range(max_it):
+            if g1 == g0:
+                break
+            x2 = x1 - g1 * (x1 - x0) / (g1 - g0)
+            x0, g0, x1 = x1, g1, x2
+            g1 = self.moment(theta1, x1)
+            if abs(x1 - x0) < tol:
+                break
+        else:
+            raise RuntimeError(f"rocker equilibrium not found at theta1 = {theta1}")
+        self.theta3 = x1
+        return x1
+
+    def joint_residuals(self, theta1: float) -> tuple[float, float]:
+        """|r(A) - A(theta1)| and |r(B) - B(theta3)| [m] of the current state."""
+        half = self.rssr.l2 / 2
+        r = self.model.space.evaluate(np.array([[-half, 0.0], [half, 0.0]]))
+        return (float(np.linalg.norm(r[0] - self.rssr.crank_tip(theta1))),
+                float(np.linalg.norm(r[1] - self.rssr.rocker_tip(self.theta3))))

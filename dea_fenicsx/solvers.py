@@ -173,6 +173,24 @@ class NewtonSolver:
         """Set the Dirichlet targets :math:`g` (same order as the owned ``bc_local``)."""
         self.bc_values[:] = values
 
+    def internal_force(self):
+        """A new vector :math:`T^T R_b(q) - s f - f_x` at the current state *without* the
+        Dirichlet rows: at a converged state its Dirichlet entries are the reactions."""
+        import dolfinx.fem.petsc as fp
+        from petsc4py import PETSc
+
+        self._sync(self.x)
+        with self.Rb.localForm() as loc:
+            loc.set(0.0)
+        fp.assemble_vector(self.Rb, self.model.residual_form)
+        self.Rb.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        out = self.x.duplicate()
+        self.model.space.restrict_vector(self.Rb, out)
+        out.axpy(-float(self.model.load_factor.value), self.model.point_force)
+        if self.extra_force is not None:
+            out.axpy(-1.0, self.extra_force)
+        return out
+
     def residual(self):
         """A new vector holding :math:`R(q)` at the current state (with the Dirichlet rows)."""
         self._residual(None, self.x, self.R)

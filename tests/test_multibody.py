@@ -176,3 +176,29 @@ def test_bad_branch_argument_and_hashable():
         M.rocker_angle(0.0, branch=2)
     assert hash(M) == hash(dataclasses.replace(M))
     assert M == dataclasses.replace(M)
+
+
+def test_rigid_coupler_limit_matches_closed_form_kinematics():
+    """A very stiff DE plate as the coupler (no voltage): the rocker angle of the
+    quasi-static mechanism equals the closed-form RSSR kinematics to 1e-6 rad, with the
+    joint residuals below 1e-10 m."""
+    from mpi4py import MPI
+
+    from dea_fenicsx import geometry, kinematics, model as model_mod
+    from dea_fenicsx.multibody import DEFAULT_RSSR, QuasiStaticRSSR
+
+    rssr = DEFAULT_RSSR
+    l2, b = rssr.l2, rssr.l2 / 2
+    pm = geometry.rectangle(-l2 / 2, -b / 2, l2, b, 8, 4)
+    msh = geometry.to_dolfinx(pm, MPI.COMM_WORLD)
+    space = kinematics.plate_space(msh, "ancf")
+    m = model_mod.PlateModel(space, 1e-3, model_mod.Material(1e9, 0.0, "logJ"),
+                             quadrature_degree=5)
+    mech = QuasiStaticRSSR(rssr, m)
+    for t in (0.1, 0.2, 0.3):
+        th1 = rssr.crank_angle(t)
+        exact = rssr.rocker_angle(th1)
+        th3 = mech.solve(th1, exact + 0.02)
+        assert abs(th3 - exact) < 1e-6, (t, th3, exact)
+        rA, rB = mech.joint_residuals(th1)
+        assert rA < 1e-10 and rB < 1e-10
