@@ -41,8 +41,12 @@ the spatial transmission quality :math:`\\sin\\mu = |(B - A)\\cdot t_3| / l_2`
 (:math:`t_3` the unit tangent of the rocker-tip circle), which for a planar linkage is
 the sine of the classic transmission angle.
 
-Coupling to the ANCF plate (planned)
-------------------------------------
+Coupling to the ANCF plate
+--------------------------
+:class:`QuasiStaticRSSR` implements the quasi-static mechanism by *elimination* (the joint
+positions prescribed on the plate nodes, the rocker angle from the rocker's moment
+equilibrium).  Planned for dynamics, ESL and adjoints, with every constraint inside one
+Newton system:
 *Unknowns.* Plate coordinates :math:`q` (ANCF: ``[r, r_x, r_y, r_z]`` per node), the
 rocker angle :math:`\\theta_3` (one extra scalar with the rocker's rotational inertia
 :math:`J_3` about :math:`a_2`), and Lagrange multipliers :math:`\\lambda_A, \\lambda_B
@@ -480,15 +484,27 @@ class QuasiStaticRSSR:
     def solve(self, theta1: float, theta3_guess: float, tol: float = 1e-12,
               max_it: int = 30) -> float:
         """Rocker angle of the equilibrium at crank angle ``theta1`` (secant iterations)."""
-        self.place(theta1, theta3_guess)
-        x0, x1 = theta3_guess, theta3_guess + 1e-4
+        if self.theta3 is None:
+            self.place(theta1, theta3_guess)
+        # first secant step on the tension side: a free thin coupler buckles in compression
+        A = self.rssr.crank_tip(theta1)
+        B = self.rssr.rocker_tip(theta3_guess)
+        grow = np.sign(self.rssr.rocker_tangent(theta3_guess) @ (B - A)) or 1.0
+        x0, x1 = theta3_guess, theta3_guess + 1e-5 * grow
         g0, g1 = self.moment(theta1, x0), self.moment(theta1, x1)
         for _ in range(max_it):
             if g1 == g0:
                 break
             x2 = x1 - g1 * (x1 - x0) / (g1 - g0)
-            x0, g0, x1 = x1, g1, x2
-            g1 = self.moment(theta1, x1)
+            for _ in range(8):  # a trial that does not solve (e.g. buckles): step back
+                try:
+                    g2 = self.moment(theta1, x2)
+                    break
+                except RuntimeError:
+                    x2 = 0.5 * (x1 + x2)
+            else:
+                raise RuntimeError(f"rocker equilibrium not found at theta1 = {theta1}")
+            x0, g0, x1, g1 = x1, g1, x2, g2
             if abs(x1 - x0) < tol:
                 break
         else:

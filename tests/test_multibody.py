@@ -202,3 +202,41 @@ def test_rigid_coupler_limit_matches_closed_form_kinematics():
         assert abs(th3 - exact) < 1e-6, (t, th3, exact)
         rA, rB = mech.joint_residuals(th1)
         assert rA < 1e-10 and rB < 1e-10
+
+
+def test_actuated_coupler_follows_the_homogeneous_expansion():
+    """A fully electroded, free DE coupler expands equibiaxially by the model's own
+    homogeneous stretch lambda(Phi); held by two spherical joints and a free rocker it
+    stays stress-free, so the rocker angle equals the closed-form RSSR kinematics with the
+    coupler length lambda * l2."""
+    import dataclasses
+    import sys
+    from pathlib import Path
+
+    from mpi4py import MPI
+
+    from dea_fenicsx import geometry, kinematics, model as model_mod, solvers
+    from dea_fenicsx.multibody import DEFAULT_RSSR, QuasiStaticRSSR
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_equibiaxial import EPS, MU, PHI_SCALE, stretch_at
+
+    rssr = DEFAULT_RSSR
+    l2, b = rssr.l2, rssr.l2 / 2
+    msh = geometry.to_dolfinx(geometry.rectangle(-l2 / 2, -b / 2, l2, b, 8, 4), MPI.COMM_WORLD)
+    m = model_mod.PlateModel(kinematics.plate_space(msh, "ancf"), 1e-3,
+                             model_mod.Material(MU, 1000 * MU, "penalty", eps=EPS),
+                             quadrature_degree=5)
+    mech = QuasiStaticRSSR(rssr, m, solvers.NewtonOptions(max_it=40))
+    th1 = rssr.crank_angle(0.2)
+    th3 = rssr.rocker_angle(th1)
+    # A voltage ramp, each step warm-started.  Kept below ebar = 0.3: the stress-free free
+    # coupler is marginally stable, and above that the secant's trial states (a few um of
+    # compressive mismatch) buckle it; the paper's prestretched coupler is in tension.
+    for ebar in np.arange(0.05, 0.251, 0.05):
+        m.voltage.value = ebar * PHI_SCALE
+        th3 = mech.solve(th1, th3)
+        lam = stretch_at("penalty", 1000 * MU, ebar)
+        exact = dataclasses.replace(rssr, l2=lam * l2).rocker_angle(th1)
+        assert abs(th3 - exact) < 1e-8, (ebar, th3, exact)
+        assert max(mech.joint_residuals(th1)) < 1e-12
