@@ -78,16 +78,6 @@ def _plate_mesh(scene: Scene, extra_points) -> geometry.PlateMesh:
                               seed=g["seed"])
 
 
-def _affine_values(space, A: np.ndarray) -> np.ndarray:
-    """Q values of the affine state r = A X (restores the current state)."""
-    saved = space.q.x.array.copy()
-    space.set_affine(A)
-    values = space.q.x.array.copy()
-    space.q.x.array[:] = saved
-    space.prolong()
-    return values
-
-
 def _edge_facets(msh, box, edge: str):
     import dolfinx.mesh as dmesh
 
@@ -230,7 +220,7 @@ def build(scene: Scene, log: Callable[[str], None] | None = None) -> Setup:
     l3 = homogeneous_thickness_stretch(lam_p, mu, bulk, mat["law"]) if lam_p != 1.0 else 1.0
     A_pre = np.diag([lam_p, lam_p, l3])
     stages = []
-    base = _affine_values(space, A_pre)
+    base = space.affine_values(A_pre)
     if lam_p != 1.0:
         def predictor(s, sp, lp=lam_p):
             lam = 1 + s * (lp - 1)

@@ -128,7 +128,9 @@ class GeneralizedAlphaSolver(solvers.NewtonSolver):
         self.a_n.set(0.0)
         self.h = 1.0
         self.t_n = 0.0
-        self._work = self.q_state.duplicate()
+        # work vectors of the residual (a hot path: no allocation per call)
+        self._work, self._acc, self._tmp, self._vel = (self.q_state.duplicate()
+                                                      for _ in range(4))
         a_m, a_k = rayleigh
         self.C = None
         if a_m or a_k:
@@ -163,32 +165,24 @@ class GeneralizedAlphaSolver(solvers.NewtonSolver):
         self.model.space.prolong()
 
     def _add_residual_terms(self, x, F) -> None:
+        """F += M a_{n+1-alpha_m} (+ C v_{n+1-alpha_f}, + the Kelvin-Voigt force)."""
         p = self.p
-        a = self._work
+        a, acc, tmp, v = self._work, self._acc, self._tmp, self._vel
         self._accel(x, a)
-        if self.kv is not None:
-            v = F.duplicate()
-            self._velocity(a, v)
+        if self.kv is not None or self.C is not None:
+            self._velocity(a, v)  # v_{n+1}, then the alpha-state velocity
             v.scale(1 - p.alpha_f)
             v.axpy(p.alpha_f, self.v_n)
+        if self.kv is not None:
             self.kv.residual(v, F)
-            v.destroy()
-        acc = a.copy()
+        a.copy(acc)
         acc.scale(1 - p.alpha_m)
         acc.axpy(p.alpha_m, self.a_n)
-        inertia = F.duplicate()
-        self.M.mult(acc, inertia)
-        F.axpy(1.0, inertia)
+        self.M.mult(acc, tmp)
+        F.axpy(1.0, tmp)
         if self.C is not None:
-            v = F.duplicate()
-            self._velocity(a, v)
-            v.scale(1 - p.alpha_f)
-            v.axpy(p.alpha_f, self.v_n)
-            self.C.mult(v, inertia)
-            F.axpy(1.0, inertia)
-            v.destroy()
-        acc.destroy()
-        inertia.destroy()
+            self.C.mult(v, tmp)
+            F.axpy(1.0, tmp)
 
     def _add_tangent_terms(self, J) -> None:
         p, h = self.p, self.h
@@ -287,6 +281,7 @@ class _KelvinVoigt:
         self.Kw = fp.create_matrix(self.kw_form)
         self.Kv = fp.create_matrix(self.kv_form)
         self.Qw = self.Qv = None
+        self._out = None
 
     def _set_velocity(self, v_q) -> None:
         if self.space.T is None:
@@ -305,10 +300,10 @@ class _KelvinVoigt:
             loc.set(0.0)
         fp.assemble_vector(self.rb, self.r_form)
         self.rb.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-        out = F.duplicate()
-        self.space.restrict_vector(self.rb, out)
-        F.axpy(1.0, out)
-        out.destroy()
+        if self._out is None:
+            self._out = F.duplicate()
+        self.space.restrict_vector(self.rb, self._out)
+        F.axpy(1.0, self._out)
 
     def add_tangent(self, J, c_state: float, c_velocity: float) -> None:
         """J += c_state dr_v/dq + c_velocity dr_v/dv (the velocity of the last residual)."""

@@ -160,6 +160,13 @@ class RBFLevelSet:
             self._lu = sla.lu_factor(self.G)
         return sla.lu_solve(self._lu, rhs)
 
+    def solve_collocation_transpose(self, rhs: np.ndarray) -> np.ndarray:
+        """:math:`G^{-T} b` (the same LU)."""
+        import scipy.linalg as sla
+
+        self.solve_collocation(np.zeros(len(self.knots)))  # factorize if needed
+        return sla.lu_solve(self._lu, rhs, trans=1)
+
     def fit(self, values_at_knots: np.ndarray) -> np.ndarray:
         """Coefficients interpolating the given knot values."""
         return self.solve_collocation(values_at_knots)

@@ -216,6 +216,15 @@ class PlateSpace:
             raise ValueError(f"points outside the plate mesh: {missing.tolist()}")
         return values / found[:, None]
 
+    def affine_values(self, A: np.ndarray, c=(0.0, 0.0, 0.0)) -> np.ndarray:
+        """Local Q values of the affine state of :meth:`set_affine` (the state is kept)."""
+        saved = self.q.x.array.copy()
+        self.set_affine(A, c)
+        values = self.q.x.array.copy()
+        self.q.x.array[:] = saved
+        self.prolong()
+        return values
+
     def dofs(self, field: str, comp: int, dim: int, entities: np.ndarray) -> np.ndarray:
         """Local indices in Q of component ``comp`` of ``field`` on mesh entities.
 

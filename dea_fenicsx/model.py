@@ -123,11 +123,10 @@ class PlateModel:
             self.energy_forms["external"] = fem.form(-ext)
         self.electrode_area_form = fem.form(h_e * dx)
         self.point_force = self._point_force_vector()
-        q_now = self.space.q.x.array.copy()
-        self.space.set_affine(np.eye(3))
-        self._f_dot_q_ref = self.point_force.dot(self.space.q.x.petsc_vec)
-        self.space.q.x.array[:] = q_now
-        self.space.prolong()
+        q_ref = self.point_force.duplicate()
+        q_ref.array[:] = self.space.affine_values(np.eye(3))[: len(q_ref.array)]
+        self._f_dot_q_ref = self.point_force.dot(q_ref)
+        q_ref.destroy()
 
     def _point_force_vector(self):
         """Nodal force vector on Q for the point loads (at mesh vertices)."""

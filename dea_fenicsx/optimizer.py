@@ -270,18 +270,15 @@ class Optimizer:
         :math:`dJ/dx = \\Delta\\, G^{-T} dJ/d\\alpha`.
         """
         import mmapy
-        import scipy.linalg as sla
 
         o = self.opt
         n = len(self.alpha)
         width = self.setup.model.heaviside_width
         bound = 3.0
-        G = self.rbf.G
-        x = np.clip(G @ self.alpha / width, -bound, bound)[:, None]
-        lu = sla.lu_factor(G.T)
+        x = np.clip(self.rbf.G @ self.alpha / width, -bound, bound)[:, None]
 
         def to_x(grad_alpha):
-            return width * sla.lu_solve(lu, grad_alpha)
+            return width * self.rbf.solve_collocation_transpose(grad_alpha)
 
         if self.mma_state is None:
             self.mma_state = {"xold1": x.copy(), "xold2": x.copy(),

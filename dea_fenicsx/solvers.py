@@ -116,7 +116,8 @@ class NewtonSolver:
         self.model.space.q.x.scatter_forward()
         self.model.space.prolong()
 
-    def _residual(self, _snes, x, F) -> None:
+    def _static_residual(self, x, F) -> None:
+        """F = T^T R_b(q) - s f - f_x at the state x (no inertia, no Dirichlet rows)."""
         import dolfinx.fem.petsc as fp
         from petsc4py import PETSc
 
@@ -131,6 +132,9 @@ class NewtonSolver:
         F.axpy(-float(self.model.load_factor.value), self.model.point_force)
         if self.extra_force is not None:
             F.axpy(-1.0, self.extra_force)
+
+    def _residual(self, _snes, x, F) -> None:
+        self._static_residual(x, F)
         self._add_residual_terms(x, F)
         arr = F.array
         arr[self.bc_local] = self.bc_scale * (x.array_r[self.bc_local] - self.bc_values)
@@ -176,19 +180,8 @@ class NewtonSolver:
     def internal_force(self):
         """A new vector :math:`T^T R_b(q) - s f - f_x` at the current state *without* the
         Dirichlet rows: at a converged state its Dirichlet entries are the reactions."""
-        import dolfinx.fem.petsc as fp
-        from petsc4py import PETSc
-
-        self._sync(self.x)
-        with self.Rb.localForm() as loc:
-            loc.set(0.0)
-        fp.assemble_vector(self.Rb, self.model.residual_form)
-        self.Rb.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         out = self.x.duplicate()
-        self.model.space.restrict_vector(self.Rb, out)
-        out.axpy(-float(self.model.load_factor.value), self.model.point_force)
-        if self.extra_force is not None:
-            out.axpy(-1.0, self.extra_force)
+        self._static_residual(self.x, out)
         return out
 
     def residual(self):
