@@ -117,7 +117,9 @@ class Sensitivity:
         return out
 
     def adjoint(self, solver, dJdq: np.ndarray, refactor: bool = False) -> None:
-        """Solve :math:`K\\lambda = \\partial J/\\partial q` with the solver's factorization.
+        """Solve the adjoint system with the solver's factorization (``solver.adjoint_solve``:
+        :math:`K\\lambda = \\partial J/\\partial q` for a plate, the bordered system of
+        plate and rocker angle for a mechanism, :class:`multibody.MechanismStatic`).
 
         The last Newton iteration factorized the tangent one update before the converged
         state; at quadratic convergence that differs from the converged tangent by far
@@ -125,20 +127,12 @@ class Sensitivity:
         the tangent at the converged state first (one extra factorization).
         """
         space = self.model.space
-        ksp = solver.snes.getKSP()
-        if refactor:
-            K = solver.tangent()
-            ksp.setOperators(K)
-        rhs = solver.x.duplicate()
-        n_owned = len(rhs.array)
-        rhs.array[:] = dJdq[:n_owned]
-        rhs.array[solver.bc_local] = 0.0
-        ksp.solve(rhs, self.lam.x.petsc_vec)
+        n_owned = len(solver.x.array)
+        self.lam.x.array[:n_owned] = solver.adjoint_solve(dJdq, refactor)[:n_owned]
         self.lam.x.scatter_forward()
         if space.T is not None:
             space.T.mult(self.lam.x.petsc_vec, self.lam_b.x.petsc_vec)
             self.lam_b.x.scatter_forward()
-        rhs.destroy()
 
     def gradient(self) -> np.ndarray:
         """:math:`dJ/d\\varphi_v` at the level-set DOFs (owned part), after :meth:`adjoint`."""

@@ -43,6 +43,7 @@ class Setup:
     A_pre: np.ndarray  # homogeneous prestretch map
     newton_options: object = None
     timings: dict = field(default_factory=dict)
+    joints: object = None  # multibody.Joints of a [mechanism] scene, else None
 
 
 def homogeneous_thickness_stretch(stretch: float, mu: float, bulk: float, law: str) -> float:
@@ -239,6 +240,16 @@ def build(scene: Scene, log: Callable[[str], None] | None = None) -> Setup:
         stages.append(solvers.Stage("voltage", scene["voltage"]["steps"],
                                     voltage=(0.0, scene["voltage"]["value"]),
                                     load_factor=(lf, lf), bc_target=target))
+    joints = None
+    if scene["mechanism"]["type"] != "none":
+        from .scene import mechanism_joints
+        joints = mechanism_joints(scene.data)
+        for key in ("joint_A", "joint_B", "centre"):
+            if not model_mod.vertex_at(msh, scene["mechanism"][key]):
+                raise SceneError(f"mechanism.{key}: the point {scene['mechanism'][key]} is not "
+                                 "a mesh vertex")
+        for st in stages:  # the joints set the prescribed values, not the stages
+            st.bc_target = None
     for st in stages:
         st.max_cuts = scene["solver"]["max_cuts"]
     probes = {p["name"]: (p["at"][0] / lam_p, p["at"][1] / lam_p) for p in scene["probe"]}
@@ -250,7 +261,18 @@ def build(scene: Scene, log: Callable[[str], None] | None = None) -> Setup:
     opts = solvers.NewtonOptions(rtol=sc["rtol"], atol=None if sc["atol"] <= 0 else sc["atol"],
                                  max_it=sc["max_iterations"], linesearch=sc["linesearch"])
     return Setup(scene, pm, msh, space, model, bc_dofs, stages, probes, lam_p, A_pre, opts,
-                 timings)
+                 timings, joints)
+
+
+def static_solver(setup: Setup, options=None):
+    """The static solver of a built scene: :class:`solvers.NewtonSolver` with the scene's
+    Dirichlet DOFs, or for a [mechanism] the bordered plate + rocker-angle solver
+    (:func:`multibody.static_solver`, the coupler placed at ``dynamics.t_start``)."""
+    from . import multibody, solvers
+
+    if setup.joints is not None:
+        return multibody.static_solver(setup, options)
+    return solvers.NewtonSolver(setup.model, setup.bc_dofs, options or setup.newton_options)
 
 
 @dataclass
@@ -266,6 +288,7 @@ class Outcome:
     energies: dict
     electrode_area: float  # [m^2] on the reference mid-plane
     timings: dict
+    mechanism: dict | None = None  # rocker angle, joint residuals and forces of a mechanism
 
     @property
     def electrode_fraction(self) -> float:
@@ -283,7 +306,7 @@ def solve(setup: Setup, log: Callable[[str], None] | None = None,
 
     opts = dataclasses.replace(setup.newton_options, monitor=newton_log)
     t0 = time.perf_counter()
-    solver = solvers.NewtonSolver(setup.model, setup.bc_dofs, opts)
+    solver = static_solver(setup, opts)
     names = list(setup.probes)
     pts = np.array([setup.probes[n] for n in names]) if names else np.zeros((0, 2))
     baseline = {"r": np.column_stack([pts, np.zeros(len(pts))]) if names else None}
@@ -317,12 +340,22 @@ def solve(setup: Setup, log: Callable[[str], None] | None = None,
     probes = {n: {"at": list(setup.scene["probe"][i]["at"]), "position": final[i].tolist(),
                   "displacement": (final[i] - baseline["r"][i]).tolist()}
               for i, n in enumerate(names)}
+    mechanism = None
+    if setup.joints is not None:
+        rA, rB = solver.joint_residuals()
+        mechanism = {"time": solver.time, "theta1": float(setup.joints.rssr.crank_angle(
+            solver.time)), "theta3": solver.theta3, "joint_residual_A": rA,
+            "joint_residual_B": rB, "spin_residual": solver.spin_residual(),
+            "joint_forces": solver.joint_forces().tolist()}
+        log(f"mechanism: theta3 = {solver.theta3:.9f} rad, joint residuals {rA:.2e}, "
+            f"{rB:.2e} m")
     newton = dict(solver.timings)
     newton["linear_solve"] = newton["newton"] - newton["residual"] - newton["tangent"] \
         - newton["transfer"]
     return Outcome(setup, status, message, results, probes, history, setup.model.energies(),
                    setup.model.electrode_area(),
-                   {"solve": t_solve, **{f"newton_{k}": v for k, v in newton.items()}})
+                   {"solve": t_solve, **{f"newton_{k}": v for k, v in newton.items()}},
+                   mechanism)
 
 
 def nodal_fields(setup: Setup) -> dict[str, np.ndarray] | None:

@@ -147,19 +147,34 @@ def _dynamic(setup, out: Path, log, t0: float, resume: bool = False) -> int:
                 shutil.rmtree(work)
             work.mkdir(parents=True, exist_ok=True)
         comm.barrier()
-        opt, hist = esl.optimize_dynamic(setup, log, work / "checkpoint.npz", resume)
+        try:
+            opt, hist = esl.optimize_dynamic(setup, log, work / "checkpoint.npz", resume)
+        except RuntimeError as err:
+            return _fail(f"{err}; the last completed outer cycle is checkpointed in {work} "
+                         "(run again with --resume to continue)")
         h = opt.history
         extra["optimization"] = {"method": opt.opt["method"], "objective": opt.opt["objective"],
                                  "probes": opt.opt["probes"], "history": h.__dict__,
                                  "esl": hist, "iterations": len(h.objective)}
+    draw_mechanism = setup.joints is not None and "mechanism" in setup.scene["output"]["figures"]
     try:
-        solver, traj, _ = dynamics.analyse(setup, log, keep_states=False)
+        solver, traj, _ = dynamics.analyse(setup, log, keep_states=draw_mechanism)
         status, message = "converged", "converged"
     except RuntimeError as err:
         return _fail(str(err))
     hist = {"t": traj.t, "voltage": traj.voltage, "probes": traj.probes,
             "velocity": traj.velocity, "kinetic_energy": traj.kinetic,
             "potential_energy": traj.potential}
+    if setup.joints is not None:  # rocker angle, joint residuals, driver torque and work
+        rssr = setup.joints.rssr
+        hist["mechanism"] = {**traj.extra, "theta1": [float(rssr.crank_angle(t)) for t in traj.t],
+                             "theta3_rigid": np.unwrap(rssr.rocker_angle(
+                                 rssr.crank_angle(np.array(traj.t)))).tolist()}
+        extra["mechanism"] = {
+            "max_joint_residual": max(max(traj.extra["joint_residual_A"]),
+                                      max(traj.extra["joint_residual_B"])),
+            "max_spin_residual": max(traj.extra["spin_residual"]),
+            "driver_work": traj.extra["driver_work"][-1]}
     final = {n: {"at": [p["at"][0], p["at"][1]], "displacement": traj.probes[n][-1],
                  "velocity": traj.velocity[n][-1]}
              for n, p in zip(setup.probes, setup.scene["probe"], strict=True)}
@@ -179,6 +194,22 @@ def _dynamic(setup, out: Path, log, t0: float, resume: bool = False) -> int:
                 figures.line_plot(tmp / f"history_{n}.png",
                                   [(f"u_{c}", traj.t, u[:, i]) for i, c in enumerate("xyz")],
                                   xlabel="t [s]", ylabel="displacement [m]", title=f"probe {n}")
+        if draw_mechanism:
+            from . import figures, multibody
+            frames = multibody.mechanism_frames(setup, traj)
+            cells = setup.plate_mesh.cells
+            step = max(1, (len(frames) - 1) // 5)
+            figures.mechanism_instants(tmp / "mechanism.png", frames[::step], cells,
+                                       title=f"{setup.scene.name}: mechanism, displacement "
+                                       "from the rigid linkage [m]")
+            figures.mechanism_animation(tmp / "mechanism.gif", frames, cells,
+                                        title=setup.scene.name)
+            mech = hist["mechanism"]
+            figures.line_plot(tmp / "history_rocker.png",
+                              [("theta3 - theta3 (rigid linkage)", traj.t,
+                                np.array(mech["theta3"]) - np.array(mech["theta3_rigid"]))],
+                              xlabel="t [s]", ylabel="rocker angle difference [rad]",
+                              title="rocker angle: DE coupler vs rigid coupler")
         if opt is not None:
             np.savez(tmp / "design.npz", knots=opt.rbf.knots, alpha=opt.alpha,
                      alpha_initial=opt.alpha0, shape_parameter=opt.rbf.c)
@@ -324,8 +355,14 @@ def _figures(setup, fields, directory: Path, which, scale) -> None:
         figures.electrode_layout(frame, pm.cells, ind, directory / "electrode.png",
                                  title=f"{setup.scene.name}: electrode", probes=probes)
     if "deformed" in which:
-        # displacement from the frame configuration (the reference without prestretch)
+        # displacement from the frame configuration (the reference without prestretch);
+        # for a mechanism from the rigid linkage's placement at the final time
         base = np.column_stack([frame, np.zeros(len(frame))])
+        if setup.joints is not None:
+            from . import multibody
+            d = setup.scene["dynamics"]
+            t = d["t_end"] if setup.scene["scene"]["analysis"] != "static" else d["t_start"]
+            base = multibody.rigid_positions(setup.joints, pm.points, t)
         figures.deformed_plate(base, pm.cells, fields["position"][order] - base,
                                directory / "deformed.png",
                                title=f"{setup.scene.name}: displacement [m]",

@@ -225,6 +225,22 @@ class GeneralizedAlphaSolver(solvers.NewtonSolver):
         self.set_state_to(self.q_n)
         return ok, its
 
+    def snapshot(self) -> tuple:
+        """Copies of the step state (q_n, v_n, a_n, t_n) for :meth:`restore`."""
+        return (self.q_n.copy(), self.v_n.copy(), self.a_n.copy(), self.t_n)
+
+    def restore(self, snap) -> None:
+        """Return to a :meth:`snapshot` (the vectors of the snapshot are released)."""
+        for src, dst in zip(snap[:3], (self.q_n, self.v_n, self.a_n), strict=True):
+            src.copy(dst)
+            src.destroy()
+        self.t_n = snap[3]
+        self.set_state_to(self.q_n)
+
+    def record(self) -> dict:
+        """Extra scalars recorded at every output instant (none for a plain plate)."""
+        return {}
+
     def set_state_to(self, q) -> None:
         """Put ``q`` into the model's state (for probes and energies)."""
         q.copy(self.q_state)
@@ -332,6 +348,7 @@ class Trajectory:
     q: list = field(default_factory=list)
     v: list = field(default_factory=list)
     a: list = field(default_factory=list)
+    extra: dict = field(default_factory=dict)  # name -> list (solver.record())
     newton_iterations: int = 0
     cuts: int = 0
     seconds: float = 0.0
@@ -367,6 +384,8 @@ def integrate(solver: GeneralizedAlphaSolver, t_end: float, dt: float, probes=No
         solver.model.voltage.value = solver.program(solver.t_n)
         traj.kinetic.append(solver.kinetic_energy())
         traj.potential.append(solver.model.energies()["total"])
+        for key, val in solver.record().items():
+            traj.extra.setdefault(key, []).append(val)
         if keep_states:
             traj.q.append(solver.q_n.array.copy())
             traj.v.append(solver.v_n.array.copy())
@@ -379,14 +398,11 @@ def integrate(solver: GeneralizedAlphaSolver, t_end: float, dt: float, probes=No
         h, cuts = dt, 0
         while solver.t_n < target - 1e-12 * dt:
             h = min(h, target - solver.t_n)
-            q_save, v_save, a_save = (solver.q_n.copy(), solver.v_n.copy(), solver.a_n.copy())
+            snap = solver.snapshot()
             ok, its = solver.step(h)
             traj.newton_iterations += its
             if not ok:
-                q_save.copy(solver.q_n)
-                v_save.copy(solver.v_n)
-                a_save.copy(solver.a_n)
-                solver.set_state_to(solver.q_n)
+                solver.restore(snap)
                 cuts += 1
                 traj.cuts += 1
                 h /= 2
@@ -394,8 +410,9 @@ def integrate(solver: GeneralizedAlphaSolver, t_end: float, dt: float, probes=No
                 if cuts > max_cuts:
                     raise RuntimeError(f"time step failed at t = {solver.t_n:.6g} s even with "
                                        f"h = {h:.3g} s")
-            for vec in (q_save, v_save, a_save):
-                vec.destroy()
+            else:
+                for vec in snap[:3]:
+                    vec.destroy()
         solver.t_n = target
         record()
         log(f"t = {solver.t_n:.5g} s  voltage = {traj.voltage[-1]:.5g} V  "
@@ -413,23 +430,28 @@ def program_from_scene(scene) -> VoltageProgram:
 
 def analyse(setup, log=None, keep_states: bool = True):
     """Dynamic analysis of a built scene: the static stages before the voltage (prestretch,
-    loads; then the voltage Phi(0) if it is not zero), then generalized-alpha to t_end.
+    loads; then the voltage Phi(t_start) if it is not zero), then generalized-alpha from
+    t_start to t_end.  A scene with a [mechanism] goes to :func:`multibody.analyse`.
 
     Returns (solver, trajectory, static_state) with probe displacements measured from the
-    state at t = 0.
+    state at t_start.
     """
     import dataclasses
 
+    if getattr(setup, "joints", None) is not None:
+        from . import multibody
+        return multibody.analyse(setup, log, keep_states)
     log = log or (lambda _m: None)
     sc = setup.scene
     dyn = sc["dynamics"]
     program = program_from_scene(sc)
+    t_start = dyn["t_start"]
     static = solvers.NewtonSolver(setup.model, setup.bc_dofs, setup.newton_options)
     for st in setup.stages:
         if st.name == "voltage":
-            if program(0.0) == 0.0:
+            if program(t_start) == 0.0:
                 continue
-            st = dataclasses.replace(st, voltage=(0.0, program(0.0)))
+            st = dataclasses.replace(st, voltage=(0.0, program(t_start)))
         res = solvers.run_stage(static, st, log=log)
         if res.status != solvers.STATUS_OK:
             raise RuntimeError(f"initial static stage '{st.name}' failed: {res.message}")
@@ -443,6 +465,7 @@ def analyse(setup, log=None, keep_states: bool = True):
                                     setup.newton_options, kelvin_voigt=kv)
     solver.set_bc_values(static.bc_values)
     static.x.copy(solver.q_n)
+    solver.t_n = t_start
     names = list(setup.probes)
     base = dict(zip(names, setup.space.evaluate(np.array([setup.probes[n] for n in names])),
                     strict=True)) if names else {}

@@ -48,6 +48,8 @@ class LoadCase:
     q: np.ndarray
     weight: float = 1.0
     integrator_mismatch: float = 0.0
+    theta3: float | None = None  # a mechanism's rocker angle at t_i [rad]
+    moment: float = 0.0  # a mechanism's frozen rocker moment (ESL on theta3) [N m]
 
 
 def equivalent_static_loads(dyn_solver, traj, steps) -> list[LoadCase]:
@@ -57,7 +59,12 @@ def equivalent_static_loads(dyn_solver, traj, steps) -> list[LoadCase]:
     :math:`f_{int}(q_i) - f_{ext}(t_i)` with the same constraints.
     """
     model = dyn_solver.model
-    static = solvers.NewtonSolver(model, dyn_solver.bc_local)
+    joints = getattr(dyn_solver, "joints", None)
+    if joints is None:
+        static = solvers.NewtonSolver(model, dyn_solver.bc_local)
+    else:  # the whole mechanism: plate rows and the rocker-angle row
+        from . import multibody
+        static = multibody.MechanismStatic(model, joints, bc_dofs=dyn_solver.bc_local)
     static.set_bc_values(dyn_solver.bc_values)
     cases = []
     for i in steps:
@@ -65,6 +72,11 @@ def equivalent_static_loads(dyn_solver, traj, steps) -> list[LoadCase]:
         model.voltage.value = dyn_solver.program(t_i)
         static.x.array[:] = traj.q[i]
         model.space.q.x.scatter_forward()
+        theta3, moment = None, 0.0
+        if joints is not None:
+            theta3 = float(traj.extra["theta3"][i])
+            static.theta3 = theta3
+            _, moment, _ = static.mechanism_residual(t_i)
         R = static.residual()
         force = R.array.copy()
         force[static.bc_local] = 0.0
@@ -84,7 +96,7 @@ def equivalent_static_loads(dyn_solver, traj, steps) -> list[LoadCase]:
         scale = np.linalg.norm(inert)
         mismatch = float(np.linalg.norm(force + inert) / scale) if scale > 0 else 0.0
         cases.append(LoadCase(i, t_i, float(model.voltage.value), force, traj.q[i].copy(),
-                              1.0, mismatch))
+                              1.0, mismatch, theta3, moment))
         for vec in (R, ma, a):
             vec.destroy()
     return cases
@@ -161,12 +173,13 @@ def optimize_dynamic(setup, log=None, checkpoint=None, resume: bool = False):
         steps = list(e["steps"]) or list(range(1, len(traj.t)))
         cases = equivalent_static_loads(solver, traj, steps)
         obj = opt.objectives[0]
+        opt.set_load_cases(cases)  # (case times first: a mechanism's baselines need them)
         responses = []
-        for c in cases:
+        for ci, c in enumerate(cases):
             setup.space.q.x.array[:] = c.q
             setup.space.q.x.scatter_forward()
             setup.space.prolong()
-            responses.append(obj.value_and_gradient(setup.space, opt._baseline())[0])
+            responses.append(obj.value_and_gradient(setup.space, opt._baseline(ci))[0])
         w = time_step_weights(e["weights"], responses, e["values"] or None)
         for c, wi in zip(cases, w, strict=True):
             c.weight = float(wi)

@@ -41,57 +41,55 @@ the spatial transmission quality :math:`\\sin\\mu = |(B - A)\\cdot t_3| / l_2`
 (:math:`t_3` the unit tangent of the rocker-tip circle), which for a planar linkage is
 the sine of the classic transmission angle.
 
-Coupling to the ANCF plate
---------------------------
-:class:`QuasiStaticRSSR` implements the quasi-static mechanism by *elimination* (the joint
-positions prescribed on the plate nodes, the rocker angle from the rocker's moment
-equilibrium).  Planned for dynamics, ESL and adjoints, with every constraint inside one
-Newton system:
-*Unknowns.* Plate coordinates :math:`q` (ANCF: ``[r, r_x, r_y, r_z]`` per node), the
-rocker angle :math:`\\theta_3` (one extra scalar with the rocker's rotational inertia
-:math:`J_3` about :math:`a_2`), and Lagrange multipliers :math:`\\lambda_A, \\lambda_B
-\\in R^3` and :math:`\\lambda_s \\in R`.  The crank angle is *prescribed*
-(:meth:`RSSR.crank_angle`), so :math:`A(t)` is a known point.
+Coupling to the ANCF plate (the coupler is the DE plate)
+--------------------------------------------------------
+*Unknowns.* The plate coordinates :math:`q` (ANCF: ``[r, r_x, r_y, r_z]`` per node) and the
+rocker angle :math:`\\theta_3` (rotational inertia :math:`J_3` about :math:`a_2`).  The crank
+angle is prescribed (:meth:`RSSR.crank_angle`), so :math:`A(t)` is a known point.
 
-*Spherical joints (exact).* With the nodes ``nA``, ``nB`` at the mid-points of the short
-edges (18 elements across, so node 9 of each short edge exists)::
+*Joints, exact, by elimination.* The spherical joints prescribe plate DOFs at the joint
+vertices ``X_A``, ``X_B`` (the short-edge mid-points)::
 
-    g_A = r(q, nA) - A(th1(t))  = 0     (3 rows, linear in q)
-    g_B = r(q, nB) - B(th3)     = 0     (3 rows, G column for th3: -dB/dth3 = -l3 t3)
+    r(q, X_A) = A(theta1(t)),      r(q, X_B) = B(theta3),
 
-No rotation is transferred, which is exactly the spherical joint.
+imposed on every Newton iterate, so the joint residuals are at round-off (reported, and
+tested < 1e-10 m).  No rotation is transferred: that is the spherical joint.
 
-*Idle spin.* An SS coupler can spin freely about the line AB.  Because both joints are
-on the plate centre line, this spin is a rigid rotation of the finite-width plate about
-AB with zero elastic energy: the static (ESL) stiffness is singular.  Choice: one scalar
-constraint on the width direction at the centre node ``nP`` (also on line AB)::
+*Idle spin.* With both joints on the plate's centre line, a rigid rotation of the plate
+about AB costs no energy: the static (ESL) stiffness is singular.  One scalar condition on
+the width direction at the centre vertex ``X_P`` (on AB) removes it::
 
-    g_s = n_ref(t) . r_y(q, nP) = 0,
-    u = (B - A)/l2  (rigid kinematics),  w_ref = unit(e_Z x u),  n_ref = u x w_ref,
+    r_y(q, X_P) . e_Z = 0,
 
-i.e. the plate's transverse material line through P stays horizontal (w_ref is the
-horizontal direction normal to AB; requires u not vertical, true for DEFAULT_RSSR where
-|u_z| < 0.42).  It is linear in q (``r_y`` is a nodal coordinate), its reaction is a pure
-moment about AB, and it does not move P (P is on the spin axis), so it does not bias
-the Z-displacement objective.  Its derivative along the spin mode is
-:math:`(u \\times r_y)\\cdot n_{ref} = 1 \\ne 0` at :math:`r_y = w_{ref}`, so it removes
-exactly that mode.
+i.e. the plate's transverse material line through P stays horizontal.  It is linear in q
+(``r_y`` is a nodal coordinate), its reaction is a pure moment about AB (no force: P is on
+the spin axis, so it does not bias the Z-displacement of P), and its derivative along
+the spin mode is :math:`(u \\times r_y)\\cdot e_Z \\ne 0` as long as AB is not vertical
+(true in the default mechanism, :math:`|u_z| < 0.42`).  Tested: without it the smallest
+eigenvalue of the plate tangent is 1e-7 of the one with it.
 
-*Newton system.* Per Newton step (statics; in dynamics K -> K_eff of the integrator, and
-the th3 row gets :math:`J_3 \\ddot\\theta_3`)::
+*Rocker equation and the bordered Newton system* (:class:`_Border`).  The virtual work of
+the plate on the rocker, :math:`\\delta\\theta_3 B'(\\theta_3)\\cdot G_B` with :math:`G` the
+plate residual at the B rows (statics: the reaction; dynamics: including inertia), gives::
 
-    [ K    G^T ] [dx]   [ -(f_int - f_ext) - G^T lam ]
-    [ G    0   ] [dl] = [ -g                         ],     x = (q, th3), lam = (lam_A, lam_B, lam_s),
+    R_f  = G_f = 0                                              (free plate rows)
+    R_th = B'(th_a) . G_B + J3 thdd_a - M_x = 0                 (rocker)
 
-with G = dg/dx (7 rows).  The saddle-point matrix is non-singular iff G has full row
-rank and K is positive definite on ker G.  Full rank: the 7 rows act on distinct nodal
-coordinates.  ker G: the two point constraints remove all rigid plate motions except
-the spin about AB, g_s removes the spin, and with th1 prescribed the rigid mechanism is
-locked (th3 is fixed by the closure) as long as the closure Jacobian
-:math:`\\pm\\rho\\sqrt{1-(R/\\rho)^2} \\ne 0`, i.e. ``margin > 0`` -- which is why the default
-geometry is checked to stay away from singular positions.  The remaining modes of
-ker G are elastic, on which the (pre-stretch-stable) plate tangent is positive definite.
+and each Newton step solves the exact linearization, bordered by one row and column::
+
+    [ K_ff  c1 ] [dq ]     [ R_f  ]
+    [ ca^T  k  ] [dth] = - [ R_th ]
+
+with one MUMPS factorization of :math:`K_{ff}` and two back-substitutions.  It is
+non-singular iff :math:`K_{ff}` is (the joint and spin conditions remove every rigid plate
+motion; the remaining modes are elastic) and the Schur complement
+:math:`s = k - c_a\\cdot K_{ff}^{-1}c_1 \\ne 0`; :math:`s > 0` and MUMPS's inertia report
+stability.  :class:`MechanismStatic` (the ESL static problems, ``run_stage`` voltage
+ramps), :class:`MechanismDynamic` (generalized-alpha for plate and rocker angle; the
+driver work is accumulated from the balance-point reaction at A) and the adjoint
+(:meth:`_Border.adjoint_solve`, the transposed bordered system) all use it.
 """
+
 
 from __future__ import annotations
 
@@ -99,7 +97,11 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
+import time
+
 import numpy as np
+
+from . import dynamics, solvers
 
 _TOL = 1e-9  # tolerance for unit length / orthogonality checks (dimensionless)
 
@@ -404,117 +406,704 @@ def coupler_placement(A, B, l2: float):
     return np.column_stack([u, w, np.cross(u, w)]), 0.5 * (A + B)
 
 
-class QuasiStaticRSSR:
-    """The RSSR mechanism with a DE-plate coupler, quasi-static (no inertia).
+# ---- the RSSR with an ANCF plate coupler: constraints inside the Newton system ----------
+@dataclass(frozen=True)
+class Joints:
+    """Where the mechanism meets the coupler plate and what the rigid links weigh.
 
-    Constraints are exact, by elimination: the spherical joint at A prescribes the plate's
-    position at its node A to the crank tip :math:`A(\\theta_1)`; at B to the rocker tip
-    :math:`B(\\theta_3)`; the idle spin of the plate about AB is removed by the single
-    condition :math:`r_y \\cdot e_Z = 0` at the centre node P (the plate's width line at P
-    stays horizontal; its reaction is a pure moment about AB, which does not move P).  The
-    rocker angle is the extra unknown, fixed by the moment equilibrium of the (massless)
-    rocker, :math:`g(\\theta_3) = t_3(\\theta_3)\\cdot F_B = 0` with :math:`F_B` the joint
-    reaction on the plate at B and :math:`t_3` the rocker tip's tangent; it is solved by
-    the secant method, each evaluation a static plate solve warm-started from the last.
-
-    Args:
-        rssr: the rigid links (:class:`RSSR`); its ``l2`` is the plate's A-B length.
-        model: a ``model.PlateModel`` on a plate mesh of [-l2/2, l2/2] x [-b/2, b/2] with
-            vertices at (+-l2/2, 0) and (0, 0); ANCF variant.
-        options: ``solvers.NewtonOptions``.
+    Attributes:
+        rssr: the rigid skeleton (:class:`RSSR`); ``l2`` must equal |X_B - X_A|.
+        point_A: reference point (x, y) [m] of the plate joined to the crank tip A.
+        point_B: reference point (x, y) [m] joined to the rocker tip B.
+        point_P: reference point (x, y) [m] on the segment AB where the idle spin is
+            removed (the plate's width line stays horizontal there); the objective point.
+        rocker_inertia: :math:`J_3` [kg m^2] of the rocker about its axis ``a2``.
+        crank_inertia: :math:`J_1` [kg m^2] of the crank about ``a1`` (enters only the
+            driver torque and the kinetic energy: the crank angle is prescribed).
     """
 
-    def __init__(self, rssr: RSSR, model, options=None):
-        from . import solvers
+    rssr: RSSR
+    point_A: tuple
+    point_B: tuple
+    point_P: tuple
+    rocker_inertia: float = 0.0
+    crank_inertia: float = 0.0
+
+    def __post_init__(self):
+        XA, XB, XP = (np.asarray(p, float) for p in (self.point_A, self.point_B, self.point_P))
+        if abs(np.linalg.norm(XB - XA) - self.rssr.l2) > 1e-9 * self.rssr.l2:
+            raise ValueError(f"the plate's joint points are {np.linalg.norm(XB - XA)!r} m apart, "
+                             f"the mechanism's coupler length l2 is {self.rssr.l2!r} m")
+        s = ((XP - XA) @ (XB - XA)) / ((XB - XA) @ (XB - XA))
+        if not (0 < s < 1) or np.linalg.norm(XA + s * (XB - XA) - XP) > 1e-9 * self.rssr.l2:
+            raise ValueError(f"point_P {self.point_P} must lie strictly between the joints "
+                             f"{self.point_A} and {self.point_B}")
+        for name in ("rocker_inertia", "crank_inertia"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0 [kg m^2], got {v!r}")
+
+
+def plate_placement(joints: Joints, t: float, theta3: float):
+    """Rigid placement :math:`r = R X + c` of the flat reference plate (z = 0) that puts
+    its joint points on A(theta1(t)) and B(theta3) with the width direction horizontal
+    (:func:`coupler_placement`); needs :math:`|B - A| = l_2`."""
+    m = joints.rssr
+    R, c = coupler_placement(m.crank_tip(m.crank_angle(t)), m.rocker_tip(theta3), m.l2)
+    XA, XB = np.asarray(joints.point_A, float), np.asarray(joints.point_B, float)
+    mid = np.array([*(0.5 * (XA + XB)), 0.0])
+    u = np.array([*(XB - XA), 0.0]) / m.l2
+    w = np.array([-u[1], u[0], 0.0])
+    Rm = R @ np.column_stack([u, w, [0.0, 0.0, 1.0]]).T  # plate frame (u, w) -> (R e1, R e2)
+    return Rm, c - Rm @ mid
+
+
+def rigid_positions(joints: Joints, points, t: float) -> np.ndarray:
+    """Where the reference points (x, y) would be at time t on the *rigid* linkage
+    (closed-form rocker angle, rigid coupler): the baseline of the mechanism's probe
+    displacements, which thus measure what the plate's deformation adds.  Shape (n, 3)."""
+    m = joints.rssr
+    Rm, c = plate_placement(joints, t, m.rocker_angle(m.crank_angle(t)))
+    X = np.column_stack([np.asarray(points, float).reshape(-1, 2), np.zeros(len(points))])
+    return X @ Rm.T + c
+
+
+class _Border:
+    """The bordered Newton system of the plate and the rocker angle (see the module
+    docstring).  Mixed into :class:`MechanismStatic` and :class:`MechanismDynamic`.
+
+    Per Newton iteration, with the plate DOFs of the joints and the spin condition imposed
+    as Dirichlet values (:math:`r_A = A(\\theta_1(t))`, :math:`r_B = B(\\theta_3)`,
+    :math:`r_{y,z}(P) = 0`) and :math:`G` the plate residual before the Dirichlet rows::
+
+        R_f  = G_f                                   (free plate rows)
+        R_th = B'(th_a) . G_B + rocker(th) - M_x     (rocker moment balance)
+
+    (:math:`\\theta_a` the balance-point angle: :math:`\\theta` in statics,
+    :math:`(1-\\alpha_f)\\theta_{n+1} + \\alpha_f\\theta_n` in generalized-alpha), and the
+    exact linearization::
+
+        [ K_ff   c1 ] [dq ]     [ R_f  ]      c1 = (K e1)_f,      e1 = B'(th) at the B rows
+        [ ca^T   k  ] [dth] = - [ R_th ],     ca = (K^T ea)_f,    ea = B'(th_a)
+                                              k  = ea.K e1 + (dth_a/dth) B''(th_a).G_B + rocker'
+
+    solved with one MUMPS factorization of :math:`K_{ff}` and two back-substitutions
+    (:math:`y_1 = K^{-1}R_f`, :math:`y_2 = K^{-1}c_1`;
+    :math:`d\\theta = (c_a\\cdot y_1 - R_\\theta)/(k - c_a\\cdot y_2)`,
+    :math:`dq = -y_1 - y_2\\, d\\theta`).  The Schur complement :math:`s = k - c_a\\cdot y_2`
+    and MUMPS's inertia of :math:`K_{ff}` give the inertia of the whole system.
+    """
+
+    def _init_border(self, joints: Joints, space):
         from .model import point_dofs, vertex_at
 
-        self.rssr, self.model = rssr, model
-        space = model.space
-        if space.variant != "ancf":
-            raise ValueError("the RSSR coupler needs the ANCF plate (the spin condition is on r_y)")
-        half = rssr.l2 / 2
-        for p in ((-half, 0.0), (half, 0.0), (0.0, 0.0)):
+        self.joints, self.mech = joints, joints.rssr
+        for p in (joints.point_A, joints.point_B, joints.point_P):
             if not vertex_at(space.mesh, p):
-                raise ValueError(f"the coupler mesh needs a vertex at {p}")
-        self.dofs_A = np.concatenate([point_dofs(space, (-half, 0.0), "r", c) for c in range(3)])
-        self.dofs_B = np.concatenate([point_dofs(space, (half, 0.0), "r", c) for c in range(3)])
-        self.dof_spin = point_dofs(space, (0.0, 0.0), "r_y", 2)
-        bc = np.concatenate([self.dofs_A, self.dofs_B, self.dof_spin])
-        self.solver = solvers.NewtonSolver(model, bc, options, prefix="dea_rssr_")
-        self.bc_order = self.solver.bc_local  # sorted owned DOFs
-        self.theta3 = None
+                raise ValueError(f"the coupler mesh needs a vertex at {tuple(p)}")
+        self.dofs_A = [point_dofs(space, joints.point_A, "r", c) for c in range(3)]
+        self.dofs_B = [point_dofs(space, joints.point_B, "r", c) for c in range(3)]
+        self.dofs_spin = point_dofs(space, joints.point_P, "r_y", 2)
+        self.theta3 = 0.0
+        self.time = 0.0
+        self.extra_moment = 0.0  # an ESL moment on the rocker [N m]
+        self.schur = float("nan")
+        self.border_iterations = 0
+        self._vecs = [self.R.duplicate() for _ in range(7)]
+        self._border_data = None
 
-    def _set_joints(self, theta1: float, theta3: float) -> None:
-        values = self.solver.bc_values.copy()
-        A, B = self.rssr.crank_tip(theta1), self.rssr.rocker_tip(theta3)
-        where = {int(d): i for i, d in enumerate(self.bc_order)}
+    @staticmethod
+    def joint_dofs(space, joints: Joints) -> np.ndarray:
+        """The 7 plate DOFs the joints and the spin condition prescribe (local indices)."""
+        from .model import point_dofs
+
+        return np.concatenate([point_dofs(space, joints.point_A, "r", c) for c in range(3)]
+                              + [point_dofs(space, joints.point_B, "r", c) for c in range(3)]
+                              + [point_dofs(space, joints.point_P, "r_y", 2)])
+
+    # -- joint kinematics -------------------------------------------------------------------
+    def _n_owned(self):
+        return len(self.x.array)
+
+    def _set_joints(self, x, t: float, theta3: float) -> None:
+        """Impose r_A = A(theta1(t)), r_B = B(theta3), r_y.z(P) = 0 on x and the BC targets."""
+        A = self.mech.crank_tip(self.mech.crank_angle(t))
+        B = self.mech.rocker_tip(theta3)
+        n, arr = self._n_owned(), x.array
+        where = {int(d): i for i, d in enumerate(self.bc_local)}
         for c in range(3):
-            for dofs, tip in ((self.dofs_A, A), (self.dofs_B, B)):
-                if len(dofs) > c and int(dofs[c]) in where:
-                    values[where[int(dofs[c])]] = tip[c]
-        for d in self.dof_spin:
-            if int(d) in where:
-                values[where[int(d)]] = 0.0
-        self.solver.set_bc_values(values)
+            for dofs, tip in ((self.dofs_A[c], A), (self.dofs_B[c], B)):
+                for d in dofs:
+                    if d < n:
+                        arr[d] = tip[c]
+                        self.bc_values[where[int(d)]] = tip[c]
+        for d in self.dofs_spin:
+            if d < n:
+                arr[d] = 0.0
+                self.bc_values[where[int(d)]] = 0.0
 
-    def moment(self, theta1: float, theta3: float) -> float:
-        """:math:`g(\\theta_3) = t_3\\cdot F_B` after a static solve at (theta1, theta3)."""
-        self._set_joints(theta1, theta3)
-        saved = self.solver.x.array.copy()
-        ok, _, reason = self.solver.solve()
-        if not ok:  # retry from the rigid placement between the new joint positions
-            self.solver.x.array[:] = saved
-            self.place(theta1, theta3)
-            ok, _, reason = self.solver.solve()
-        if not ok:
-            raise RuntimeError(f"coupler solve failed at theta1 = {theta1}, theta3 = {theta3} "
-                               f"(SNES reason {reason})")
-        F = self.solver.internal_force()
-        f_B = np.array([F.array[d] for d in self.dofs_B])
-        F.destroy()
-        return float(self.rssr.rocker_tangent(theta3) @ f_B)
+    def _b_vector(self, out, vec3) -> None:
+        """out = vec3 at the owned B rows, 0 elsewhere."""
+        out.set(0.0)
+        n, arr = self._n_owned(), out.array
+        for c in range(3):
+            for d in self.dofs_B[c]:
+                if d < n:
+                    arr[d] = vec3[c]
 
-    def place(self, theta1: float, theta3: float) -> None:
-        """Put the plate in its rigid placement between the two link tips (a predictor)."""
-        A, B = self.rssr.crank_tip(theta1), self.rssr.rocker_tip(theta3)
-        R, c = coupler_placement(A, B, self.rssr.l2)
-        self.model.space.set_affine(R, c)
-        self.solver.x.array[:] = self.model.space.q.x.array[: len(self.solver.x.array)]
+    def _dB(self, th):
+        return self.mech.l3 * self.mech.rocker_tangent(th)
 
-    def solve(self, theta1: float, theta3_guess: float, tol: float = 1e-12,
-              max_it: int = 30) -> float:
-        """Rocker angle of the equilibrium at crank angle ``theta1`` (secant iterations)."""
-        if self.theta3 is None:
-            self.place(theta1, theta3_guess)
-        # first secant step on the tension side: a free thin coupler buckles in compression
-        A = self.rssr.crank_tip(theta1)
-        B = self.rssr.rocker_tip(theta3_guess)
-        grow = np.sign(self.rssr.rocker_tangent(theta3_guess) @ (B - A)) or 1.0
-        x0, x1 = theta3_guess, theta3_guess + 1e-5 * grow
-        g0, g1 = self.moment(theta1, x0), self.moment(theta1, x1)
-        for _ in range(max_it):
-            if g1 == g0:
-                break
-            x2 = x1 - g1 * (x1 - x0) / (g1 - g0)
-            for _ in range(8):  # a trial that does not solve (e.g. buckles): step back
-                try:
-                    g2 = self.moment(theta1, x2)
+    def _ddB(self, th):
+        return -(self.mech.rocker_tip(th) - np.array(self.mech.B0))  # d2B/dth3^2
+
+    def _move_rigidly(self, x, t_old, th_old, t_new, th_new) -> None:
+        """Apply to the plate state x the rigid motion that takes the joint line from
+        (A(t_old), B(th_old)) to (A(t_new), B(th_new)), keeping the width direction
+        horizontal: :math:`r \\to Rr + c`, gradients :math:`\\to R\\,r_{,i}` (strain-free)."""
+        m = self.mech
+
+        def frame(A, B):
+            u = (B - A) / np.linalg.norm(B - A)
+            w = np.cross([0.0, 0.0, 1.0], u)
+            w /= np.linalg.norm(w)
+            return np.column_stack([u, w, np.cross(u, w)])
+
+        A0, B0 = m.crank_tip(m.crank_angle(t_old)), m.rocker_tip(th_old)
+        A1, B1 = m.crank_tip(m.crank_angle(t_new)), m.rocker_tip(th_new)
+        R = frame(A1, B1) @ frame(A0, B0).T
+        c = A1 - R @ A0
+        blocks = x.array.reshape(-1, 12)  # [r, r_x, r_y, r_z] per node
+        for k in range(4):
+            blocks[:, 3 * k:3 * k + 3] = blocks[:, 3 * k:3 * k + 3] @ R.T
+        blocks[:, 0:3] += c
+
+    # hooks: the rocker's own terms (statics: none; dynamics: inertia)
+    def _theta_alpha(self, th):
+        return th, 1.0
+
+    def _merit(self, th) -> float | None:
+        """Merit of the line search at the current state: None = the residual norm."""
+        return None
+
+    def _rocker_terms(self, th):
+        return 0.0, 0.0
+
+    def _joint_sum(self, vec, dofs) -> np.ndarray:
+        """(sum over processes of) the entries of ``vec`` at a joint's 3 rows."""
+        from mpi4py import MPI
+
+        n, arr = self._n_owned(), vec.array
+        F = np.array([sum(arr[d] for d in dofs[c] if d < n) for c in range(3)])
+        return self.model.space.mesh.comm.allreduce(F, op=MPI.SUM)
+
+    def joint_forces(self):
+        """Forces the crank and the rocker exert on the plate at A and B [N] (the plate
+        residual at the joint rows: reactions at a converged state), each (3,), summed over
+        processes."""
+        from mpi4py import MPI
+
+        G = self._vecs[0]
+        self._static_residual(self.x, G)
+        self._add_residual_terms(self.x, G)
+        n, arr, out = self._n_owned(), G.array, np.zeros((2, 3))
+        for j, dofs in enumerate((self.dofs_A, self.dofs_B)):
+            for c in range(3):
+                out[j, c] = sum(arr[d] for d in dofs[c] if d < n)
+        return self.model.space.mesh.comm.allreduce(out, op=MPI.SUM)
+
+    def joint_residuals(self) -> tuple[float, float]:
+        """|r(X_A) - A(theta1(t))| and |r(X_B) - B(theta3)| [m] of the current state."""
+        r = self.model.space.evaluate(np.array([self.joints.point_A, self.joints.point_B]))
+        A = self.mech.crank_tip(self.mech.crank_angle(self.time))
+        return (float(np.linalg.norm(r[0] - A)),
+                float(np.linalg.norm(r[1] - self.mech.rocker_tip(self.theta3))))
+
+    def spin_residual(self) -> float:
+        """|r_y.z| at P (zero when the spin condition holds)."""
+        from mpi4py import MPI
+
+        n = self._n_owned()
+        local = max([abs(self.model.space.q.x.array[d]) for d in self.dofs_spin if d < n],
+                    default=0.0)
+        return float(self.model.space.mesh.comm.allreduce(local, op=MPI.MAX))
+
+    # -- the bordered Newton ------------------------------------------------------------------
+    def _border_residual(self, x, th):
+        """(F, R_th, norm): F the free-row residual (a work vector), R_th the rocker row."""
+        G, F, ea = self._vecs[0], self._vecs[1], self._vecs[2]
+        self._static_residual(x, G)
+        self._add_residual_terms(x, G)
+        th_a, _ = self._theta_alpha(th)
+        self._b_vector(ea, self._dB(th_a))
+        r_rocker, _ = self._rocker_terms(th)
+        R_th = G.dot(ea) + r_rocker - self.extra_moment
+        G.copy(F)
+        F.array[self.bc_local] = 0.0
+        norm = math.sqrt(F.dot(F) + (R_th / self.mech.l3) ** 2)
+        return F, R_th, norm
+
+    def _border_tangent(self, x, th):
+        """Assemble and factorize K_ff; returns (c1, ca, k) (work vectors, free rows)."""
+        G, _, ea, e1, c1, ca = self._vecs[:6]
+        t0 = time.perf_counter()
+        self._sync(x)
+        self._assemble_tangent_form()
+        t1 = time.perf_counter()
+        K = self.K
+        self.model.space.restrict_matrix(self.Kb, K)
+        self._add_tangent_terms(K)
+        th_a, dth_a = self._theta_alpha(th)
+        self._b_vector(e1, self._dB(th))
+        self._b_vector(ea, self._dB(th_a))
+        K.mult(e1, c1)
+        K.multTranspose(ea, ca)
+        _, k_rocker = self._rocker_terms(th)
+        self._b_vector(self._vecs[6], self._ddB(th_a))
+        k = ea.dot(c1) + dth_a * G.dot(self._vecs[6]) + k_rocker  # G: from the residual call
+        K.zeroRowsColumns(self.bc_global, diag=self.bc_scale)
+        c1.array[self.bc_local] = 0.0
+        ca.array[self.bc_local] = 0.0
+        self.timings["tangent"] += t1 - t0
+        self.timings["transfer"] += time.perf_counter() - t1
+        ksp = self.snes.getKSP()
+        ksp.setOperators(K, K)
+        return c1, ca, k
+
+    def _border_solve(self, t: float, max_it: int | None = None) -> tuple[bool, int]:
+        """Newton on (q, theta3) at time t from the current (x, theta3)."""
+        max_it = max_it or self.options.max_it
+        ksp = self.snes.getKSP()
+        self.time = t
+        y1, y2 = self.x.duplicate(), self.x.duplicate()
+        x_old = self.x.duplicate()
+        th = th_start = self.theta3
+        x_start = self.x.copy()
+        self._set_joints(self.x, t, th)
+        F, R_th, norm = self._border_residual(self.x, th)
+        norm0, ok, its = norm, False, 0
+        t_start = time.perf_counter()
+        try:
+            for its in range(max_it + 1):
+                if self.options.monitor is not None:
+                    self.options.monitor(its, norm)
+                if not math.isfinite(norm):
                     break
-                except RuntimeError:
-                    x2 = 0.5 * (x1 + x2)
-            else:
-                raise RuntimeError(f"rocker equilibrium not found at theta1 = {theta1}")
-            x0, g0, x1, g1 = x1, g1, x2, g2
-            if abs(x1 - x0) < tol:
-                break
-        else:
-            raise RuntimeError(f"rocker equilibrium not found at theta1 = {theta1}")
-        self.theta3 = x1
-        return x1
+                if norm <= max(self._atol, self.options.rtol * norm0):
+                    ok = True
+                    break
+                if its == max_it:
+                    break
+                c1, ca, k = self._border_tangent(self.x, th)
+                ksp.solve(F, y1)
+                ksp.solve(c1, y2)
+                self.schur = k - ca.dot(y2)
+                self._border_data = (c1.copy(), ca.copy(), k)
+                dth = (ca.dot(y1) - R_th) / self.schur
+                self.x.copy(x_old)
+                th_old, norm_old, best = th, norm, None
+                # slope of the merit along the Newton step (energy: R . (dq, dth) < 0 when
+                # the bordered system is positive definite)
+                slope = -F.dot(y1) - dth * F.dot(y2) + R_th * dth
+                merit_old = self._merit(th) if slope < 0 else None
+                # backtracking: the full Newton step unless it fails to decrease the merit
+                # (the total potential in statics, |R| otherwise); then 1/2, 1/4, ... and at
+                # worst the trial with the smallest |R|
+                for k_ls in range(6):
+                    step = 0.5**k_ls
+                    x_old.copy(self.x)
+                    self.x.axpy(-step, y1)
+                    self.x.axpy(-step * dth, y2)
+                    th = th_old + step * dth
+                    self._set_joints(self.x, t, th)
+                    F, R_th, norm = self._border_residual(self.x, th)
+                    if not math.isfinite(norm):
+                        continue
+                    if merit_old is not None and math.isfinite(merit_old):
+                        good = self._merit(th) <= merit_old + 1e-4 * step * slope
+                    else:
+                        good = norm <= (1 - 1e-4 * step) * norm_old
+                    if good:
+                        best = None
+                        break
+                    if best is None or norm < best[1]:
+                        best = (step, norm)
+                if best is not None and best[0] != step:  # redo the best trial
+                    step = best[0]
+                    x_old.copy(self.x)
+                    self.x.axpy(-step, y1)
+                    self.x.axpy(-step * dth, y2)
+                    th = th_old + step * dth
+                    self._set_joints(self.x, t, th)
+                    F, R_th, norm = self._border_residual(self.x, th)
+        finally:
+            for v in (y1, y2, x_old):
+                v.destroy()
+        self.iterations += its
+        self.border_iterations = its
+        self.timings["newton"] += time.perf_counter() - t_start
+        ok = ok and bool(np.isfinite(self.x.array_r).all()) and math.isfinite(th)
+        if ok:
+            self.theta3 = th
+        else:  # a failed solve leaves the state where it started
+            x_start.copy(self.x)
+            self._set_joints(self.x, t, th_start)
+        x_start.destroy()
+        self._sync(self.x)
+        return ok, its
 
-    def joint_residuals(self, theta1: float) -> tuple[float, float]:
-        """|r(A) - A(theta1)| and |r(B) - B(theta3)| [m] of the current state."""
-        half = self.rssr.l2 / 2
-        r = self.model.space.evaluate(np.array([[-half, 0.0], [half, 0.0]]))
-        return (float(np.linalg.norm(r[0] - self.rssr.crank_tip(theta1))),
-                float(np.linalg.norm(r[1] - self.rssr.rocker_tip(self.theta3))))
+    def mechanism_residual(self, t: float):
+        """``(F, M, norm)`` at the current state at time t (joints imposed first): F the
+        free-row plate residual (a work vector), :math:`M = B'(\\theta_a)\\cdot G_B`
+        (+ rocker terms) the rocker-row residual before the ESL moment, and the norm."""
+        self.time = t
+        self._set_joints(self.x, t, self.theta3)
+        F, R_th, norm = self._border_residual(self.x, self.theta3)
+        return F, R_th + self.extra_moment, norm
+
+    def negative_eigenvalues(self) -> int:
+        """Negative eigenvalues of the last bordered system: MUMPS inertia of K_ff plus one
+        if the Schur complement is negative (statics: the system is symmetric)."""
+        n = super().negative_eigenvalues()
+        return n if n < 0 else n + int(self.schur < 0)
+
+    def adjoint_solve(self, rhs: np.ndarray, refactor: bool = False, rhs_theta: float = 0.0):
+        """Adjoint of the bordered system, :math:`S^T (\\lambda_q, \\lambda_\\theta) =
+        (\\partial J/\\partial q, \\partial J/\\partial\\theta_3)`, with the last factorization.
+
+        Returns the plate vector :math:`Q'\\lambda` (local Q array): :math:`\\lambda_q` on
+        the free rows, :math:`B'(\\theta_3)\\lambda_\\theta` on the B rows, 0 on the A and
+        spin rows -- the direction in which the residual's design derivative is taken.
+        """
+        if refactor or self._border_data is None:
+            self._border_residual(self.x, self.theta3)
+            c1, ca, k = self._border_tangent(self.x, self.theta3)
+            self._border_data = (c1.copy(), ca.copy(), k)
+        c1, ca, k = self._border_data
+        ksp = self.snes.getKSP()
+        b, y1, y2 = self.x.duplicate(), self.x.duplicate(), self.x.duplicate()
+        b.array[:] = rhs[: len(b.array)]
+        b.array[self.bc_local] = 0.0
+        # S^T = [[K, ca], [c1^T, k]] (K_ff symmetric)
+        ksp.solve(b, y1)
+        ksp.solve(ca, y2)
+        self.schur = k - c1.dot(y2)
+        lam_th = (rhs_theta - c1.dot(y1)) / self.schur
+        y1.axpy(-lam_th, y2)
+        self._b_vector(y2, self._dB(self.theta3))
+        y1.axpy(lam_th, y2)
+        out = y1.array.copy()
+        for v in (b, y1, y2):
+            v.destroy()
+        return out
+
+
+class MechanismStatic(_Border, solvers.NewtonSolver):
+    """Static equilibrium of the RSSR with the plate coupler at a time t (crank angle
+    :math:`\\theta_1(t)` frozen): unknowns the plate coordinates and the rocker angle,
+    joints exact (bordered Newton, :class:`_Border`), the rocker massless unless an ESL
+    moment ``extra_moment`` acts on it.  The ESL static problems of the mechanism.
+
+    ``solve()`` has the contract of :meth:`solvers.NewtonSolver.solve` (so
+    :func:`solvers.run_stage` ramps the voltage on it); a failed solve restores the state.
+    """
+
+    def __init__(self, model, joints: Joints, options=None, bc_dofs=()):
+        bc = np.concatenate([_Border.joint_dofs(model.space, joints),
+                             np.asarray(bc_dofs, dtype=np.int32)]).astype(np.int32)
+        solvers.NewtonSolver.__init__(self, model, bc, options, prefix="dea_mech_static_")
+        self._init_border(joints, model.space)
+        self._t_done = None  # time of the last converged solve
+
+    def _merit(self, th) -> float:
+        """The total potential of the static problem, :math:`\\Pi(q) - f_x\\cdot q -
+        M_x\\theta_3` (its gradient is the bordered residual): the line search's merit."""
+        e = self.model.energies()["total"] - self.extra_moment * th
+        if self.extra_force is not None:
+            e -= self.extra_force.dot(self.x)
+        return e
+
+    def solve(self) -> tuple[bool, int, int]:
+        """Equilibrium at ``self.time`` from the current state.  If the time changed since
+        the last converged solve, the state is first moved rigidly with the mechanism
+        (joints to their new positions, rocker angle advanced like the rigid linkage's):
+        a strain-preserving predictor, so a large crank step cannot invert elements."""
+        if self._t_done is not None and self.time != self._t_done:
+            self._rigid_predictor(self._t_done, self.time)
+        ok, its = self._border_solve(self.time)
+        if ok:
+            self._t_done = self.time
+        return ok, its, (2 if ok else -1)
+
+    def _rigid_predictor(self, t_old: float, t_new: float) -> None:
+        m = self.mech
+        try:
+            dth = np.unwrap([m.rocker_angle(m.crank_angle(t_old)),
+                             m.rocker_angle(m.crank_angle(t_new))])
+            th_new = self.theta3 + dth[1] - dth[0]
+        except ValueError:  # the rigid linkage cannot assemble there: keep the angle
+            th_new = self.theta3
+        self._move_rigidly(self.x, t_old, self.theta3, t_new, th_new)
+        self.theta3 = th_new
+        self._sync(self.x)
+
+    def place(self, t: float, theta3: float) -> None:
+        """Rigid placement of the flat coupler between A(theta1(t)) and B(theta3)."""
+        Rm, c = plate_placement(self.joints, t, theta3)
+        self.model.space.set_affine(Rm, c)
+        self.x.array[:] = self.model.space.q.x.array[: len(self.x.array)]
+        self.time, self.theta3, self._t_done = t, theta3, None
+        self._set_joints(self.x, t, theta3)
+        self._sync(self.x)
+
+
+class MechanismDynamic(_Border, dynamics.GeneralizedAlphaSolver):
+    """Generalized-alpha for the RSSR with the plate coupler: the plate's equations
+    (:class:`dynamics.GeneralizedAlphaSolver`) bordered by the rocker's
+    :math:`J_3\\ddot\\theta_3 + B'(\\theta_3)\\cdot G_B = 0`, with :math:`\\theta_3` integrated by
+    the same Newmark/alpha rules (state ``th_n, w_n, b_n``: angle, rate, acceleration) and
+    the crank tip prescribed at :math:`t_{n+1}`.  The joints hold exactly at every step.
+    """
+
+    def __init__(self, model, joints: Joints, params, program, rayleigh=(0.0, 0.0),
+                 options=None, bc_dofs=(), kelvin_voigt: float = 0.0):
+        bc = np.concatenate([_Border.joint_dofs(model.space, joints),
+                             np.asarray(bc_dofs, dtype=np.int32)]).astype(np.int32)
+        dynamics.GeneralizedAlphaSolver.__init__(self, model, bc, params, program, rayleigh,
+                                                 options, kelvin_voigt=kelvin_voigt)
+        self._init_border(joints, model.space)
+        self.th_n = self.w_n = self.b_n = 0.0
+        self.driver_work = 0.0  # accumulated work of the crank drive [J]
+
+    def _theta_alpha(self, th):
+        af = self.p.alpha_f
+        return (1 - af) * th + af * self.th_n, 1 - af
+
+    def _theta_acc(self, th):
+        p, h = self.p, self.h
+        return (th - self.th_n - h * self.w_n) / (p.beta * h * h) - (0.5 / p.beta - 1) * self.b_n
+
+    def _rocker_terms(self, th):
+        p, J3 = self.p, self.joints.rocker_inertia
+        a = self._theta_acc(th)
+        return (J3 * ((1 - p.alpha_m) * a + p.alpha_m * self.b_n),
+                J3 * (1 - p.alpha_m) / (p.beta * self.h ** 2))
+
+    def step(self, h: float) -> tuple[bool, int]:
+        p = self.p
+        self.h = h
+        self.model.voltage.value = self.program(self.t_n + (1 - p.alpha_f) * h)
+        # predictor: the last state carried rigidly with the mechanism (strain-preserving;
+        # the rocker angle by the constant-acceleration rule)
+        self.q_n.copy(self.x)
+        self.theta3 = self.th_n + h * self.w_n + 0.5 * h * h * self.b_n
+        self._move_rigidly(self.x, self.t_n, self.th_n, self.t_n + h, self.theta3)
+        ok, its = self._border_solve(self.t_n + h)
+        if ok:
+            # work of the driver over the step: the balance-point reaction at A (the joint
+            # rows of the converged residual) on the crank tip's increment, plus the crank's
+            # own kinetic energy change -- the discrete counterpart of int tau dtheta1
+            m, J1 = self.mech, self.joints.crank_inertia
+            F_A = self._joint_sum(self._vecs[0], self.dofs_A)
+            dA = m.crank_tip(m.crank_angle(self.t_n + h)) - m.crank_tip(m.crank_angle(self.t_n))
+            self.driver_work += float(F_A @ dA) + 0.5 * J1 * (
+                m.crank_rate(self.t_n + h) ** 2 - m.crank_rate(self.t_n) ** 2)
+            a_new, v_new = self.x.duplicate(), self.x.duplicate()
+            self._accel(self.x, a_new)
+            self._velocity(a_new, v_new)
+            self.x.copy(self.q_n)
+            v_new.copy(self.v_n)
+            a_new.copy(self.a_n)
+            a_new.destroy()
+            v_new.destroy()
+            b = self._theta_acc(self.theta3)
+            self.w_n += h * ((1 - p.gamma) * self.b_n + p.gamma * b)
+            self.th_n, self.b_n = self.theta3, b
+            self.t_n += h
+        self.time = self.t_n
+        self.theta3 = self.th_n
+        self.set_state_to(self.q_n)
+        return ok, its
+
+    def snapshot(self):
+        return super().snapshot() + ((self.th_n, self.w_n, self.b_n, self.driver_work),)
+
+    def restore(self, snap) -> None:
+        super().restore(snap[:-1])
+        self.th_n, self.w_n, self.b_n, self.driver_work = snap[-1]
+        self.theta3, self.time = self.th_n, self.t_n
+
+    def record(self) -> dict:
+        """Per output instant: rocker angle and rate, joint and spin residuals, driver torque."""
+        rA, rB = self.joint_residuals()
+        return {"theta3": self.th_n, "theta3_rate": self.w_n, "joint_residual_A": rA,
+                "joint_residual_B": rB, "spin_residual": self.spin_residual(),
+                "crank_torque": self.crank_torque(), "crank_force": self.crank_force().tolist(),
+                "crank_tip": self.mech.crank_tip(self.mech.crank_angle(self.t_n)).tolist(),
+                "crank_rate": float(self.mech.crank_rate(self.t_n)),
+                "driver_work": self.driver_work}
+
+    def kinetic_energy(self) -> float:
+        """Plate :math:`\\frac12 v^T M v` + rocker :math:`\\frac12 J_3\\dot\\theta_3^2` +
+        crank :math:`\\frac12 J_1\\dot\\theta_1^2`."""
+        w1 = self.mech.crank_rate(self.t_n)
+        return (super().kinetic_energy() + 0.5 * self.joints.rocker_inertia * self.w_n ** 2
+                + 0.5 * self.joints.crank_inertia * w1 ** 2)
+
+    def crank_force(self) -> np.ndarray:
+        """:math:`F_A = (f_{int}(q_n) - f_{ext} + M a_n + C v_n)_A` [N]: the force the crank
+        exerts on the plate at t_n (summed over processes)."""
+        from mpi4py import MPI
+
+        G, tmp = self._vecs[0], self._vecs[1]
+        self._static_residual(self.q_n, G)  # the alpha-state of x = q_n is q_n
+        self.M.mult(self.a_n, tmp)
+        G.axpy(1.0, tmp)
+        if self.C is not None:
+            self.C.mult(self.v_n, tmp)
+            G.axpy(1.0, tmp)
+        n, arr = self._n_owned(), G.array
+        F = np.array([sum(arr[d] for d in self.dofs_A[c] if d < n) for c in range(3)])
+        self.set_state_to(self.q_n)
+        return self.model.space.mesh.comm.allreduce(F, op=MPI.SUM)
+
+    def crank_torque(self) -> float:
+        """Driver torque at t_n [N m]: :math:`\\tau = J_1\\ddot\\theta_1 + A'(\\theta_1)\\cdot F_A`
+        (:meth:`crank_force`)."""
+        F = self.crank_force()
+        th1, m = self.mech.crank_angle(self.t_n), self.mech
+        dA = m.l1 * (-math.sin(th1) * np.array(m.e1) + math.cos(th1) * m.f1)
+        eps = 1e-6
+        acc1 = (m.crank_rate(self.t_n + eps) - m.crank_rate(self.t_n - eps)) / (2 * eps)
+        return float(self.joints.crank_inertia * acc1 + dA @ F)
+
+
+# ---- scene-level drivers -----------------------------------------------------------------
+def static_solver(setup, options=None) -> MechanismStatic:
+    """The mechanism's static solver for a built scene, the plate placed rigidly at
+    ``dynamics.t_start`` with the rigid linkage's rocker angle."""
+    joints = setup.joints
+    solver = MechanismStatic(setup.model, joints, options or setup.newton_options,
+                             bc_dofs=setup.bc_dofs)
+    t0 = setup.scene["dynamics"]["t_start"]
+    solver.place(t0, joints.rssr.rocker_angle(joints.rssr.crank_angle(t0)))
+    return solver
+
+
+def initial_state(static: MechanismStatic, program, t0: float, stages, log=None,
+                  delta: float = 1e-4):
+    """The start of a mechanism's dynamic analysis: the static equilibrium at t0 (the
+    scene's stages on the rigidly placed coupler, the voltage stage ending at Phi(t0)),
+    and the velocity and acceleration of the quasi-static motion through it by central
+    differences of two more static solves at t0 -+ delta:
+    :math:`v_0 = (q_+ - q_-)/2\\delta`, :math:`a_0 = (q_+ - 2q_0 + q_-)/\\delta^2` (the same for
+    :math:`\\theta_3`).  Starting on the quasi-static path keeps the start-up transient
+    small.  Returns ``(q0, v0, a0, (th0, w0, b0))`` as local arrays / floats.
+    """
+    import dataclasses
+
+    model = static.model
+    for st in stages:
+        if st.name == "voltage":
+            if program(t0) == 0.0:
+                continue
+            st = dataclasses.replace(st, voltage=(0.0, program(t0)))
+        res = solvers.run_stage(static, st, log=log)
+        if res.status != solvers.STATUS_OK:
+            raise RuntimeError(f"initial static stage '{st.name}' failed: {res.message}")
+    q0, th0 = static.x.array.copy(), static.theta3
+    sols = []
+    for t in (t0 - delta, t0 + delta):
+        static.x.array[:] = q0
+        static.theta3, static._t_done, static.time = th0, t0, t
+        model.voltage.value = program(t)
+        ok, _, _ = static.solve()
+        if not ok:
+            raise RuntimeError(f"quasi-static solve at t = {t} s failed (initial velocity)")
+        sols.append((static.x.array.copy(), static.theta3))
+    static.x.array[:] = q0
+    static.theta3, static.time, static._t_done = th0, t0, t0
+    model.voltage.value = program(t0)
+    static._sync(static.x)
+    (qm, thm), (qp, thp) = sols
+    v0, a0 = (qp - qm) / (2 * delta), (qp - 2 * q0 + qm) / delta**2
+    return q0, v0, a0, (th0, (thp - thm) / (2 * delta), (thp - 2 * th0 + thm) / delta**2)
+
+
+def analyse(setup, log=None, keep_states: bool = True):
+    """Dynamic analysis of a mechanism scene from t_start to t_end (see
+    :func:`dynamics.analyse`).  Probe displacements are measured from where the points
+    would be on the rigid linkage at the same instant (:func:`rigid_positions`); the
+    trajectory's ``extra`` holds the rocker angle and rate, the joint and spin residuals,
+    the driver torque and the accumulated driver work at every output instant.
+
+    Returns (solver, trajectory, q0).
+    """
+    log = log or (lambda _m: None)
+    sc = setup.scene
+    dyn = sc["dynamics"]
+    program = dynamics.program_from_scene(sc)
+    t0 = dyn["t_start"]
+    static = static_solver(setup)
+    q0, v0, a0, (th0, w0, b0) = initial_state(static, program, t0, setup.stages, log)
+    rayleigh = ((dyn["rayleigh_mass"], dyn["rayleigh_stiffness"])
+                if dyn["damping"] == "rayleigh" else (0.0, 0.0))
+    kv = dyn["kelvin_voigt"] if dyn["damping"] == "kelvin_voigt" else 0.0
+    params = (dynamics.AlphaParameters.newmark() if dyn["integrator"] == "newmark"
+              else dynamics.AlphaParameters.from_rho(dyn["rho_inf"]))
+    solver = MechanismDynamic(setup.model, setup.joints, params, program, rayleigh,
+                              setup.newton_options, bc_dofs=setup.bc_dofs, kelvin_voigt=kv)
+    solver.set_bc_values(static.bc_values)
+    n = len(solver.q_n.array)
+    for vec, val in ((solver.q_n, q0), (solver.v_n, v0), (solver.a_n, a0)):
+        vec.array[:] = val[:n]
+    solver.th_n, solver.w_n, solver.b_n = th0, w0, b0
+    solver.theta3, solver.t_n, solver.time = th0, t0, t0
+    solver.set_state_to(solver.q_n)
+    names = list(setup.probes)
+    zero = {name: np.zeros(3) for name in names}
+    traj = dynamics.integrate(solver, dyn["t_end"], dyn["dt"], setup.probes, zero, log,
+                              keep_states, dyn["max_cuts"])
+    if names:
+        pts = np.array([setup.probes[name] for name in names])
+        for k, t in enumerate(traj.t):
+            base = rigid_positions(setup.joints, pts, t)
+            for i, name in enumerate(names):
+                traj.probes[name][k] = (np.asarray(traj.probes[name][k]) - base[i]).tolist()
+    worst = max(max(traj.extra["joint_residual_A"]), max(traj.extra["joint_residual_B"]))
+    log(f"joint residuals <= {worst:.2e} m at every output instant")
+    return solver, traj, q0
+
+
+def mechanism_frames(setup, traj) -> list[dict] | None:
+    """Drawing data of a mechanism trajectory (``keep_states=True``) for
+    ``figures.mechanism_instants`` / ``mechanism_animation``, gathered on rank 0 (None
+    elsewhere): per output instant the plate's vertex positions (in ``setup.plate_mesh``
+    order), the displacement from the rigid linkage's placement (what the plate's
+    deformation adds), the electrode indicator, the rigid links (crank A0-A, rocker B0-B,
+    ground A0-B0) and the joints."""
+    from .analysis import _match, nodal_fields
+
+    joints, m = setup.joints, setup.joints.rssr
+    space, pm = setup.space, setup.plate_mesh
+    frames = []
+    n = len(space.q.x.array)
+    for k, t in enumerate(traj.t):
+        space.q.x.array[:] = traj.q[k][:n]
+        space.q.x.scatter_forward()
+        space.prolong()
+        fields = nodal_fields(setup)
+        if fields is None:
+            continue
+        order = _match(pm.points, fields["reference_coordinates"][:, :2])
+        pos = fields["position"][order]
+        A = m.crank_tip(m.crank_angle(t))
+        B = m.rocker_tip(traj.extra["theta3"][k])
+        A0, B0 = np.array(m.A0), np.array(m.B0)
+        P = space.evaluate(np.array([joints.point_P]))[0]
+        frames.append({"time": float(t), "points": pos,
+                       "displacement": pos - rigid_positions(joints, pm.points, t),
+                       "indicator": fields["indicator"][order],
+                       "links": [(A0, A), (B0, B), (A0, B0)],
+                       "joints": {"A0": A0, "B0": B0, "A": A, "B": B, "P": P}})
+    return frames if setup.mesh.comm.rank == 0 else None

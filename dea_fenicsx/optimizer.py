@@ -93,7 +93,8 @@ class Optimizer:
                     f"optimization.probes: the objective point {tuple(np.multiply(p, lam))} "
                     "is not a mesh vertex (choose divisions with a node there, or a gmsh mesh)")
         self.sens = adjoint.Sensitivity(model)
-        self.solver = solvers.NewtonSolver(model, setup.bc_dofs, setup.newton_options)
+        from . import analysis
+        self.solver = analysis.static_solver(setup)
         self.bc0 = self.solver.bc_values.copy()
         self.q_pre = None  # state after the (design-independent) prestretch stage
         self.bc_pre = None
@@ -102,6 +103,11 @@ class Optimizer:
             or [(v_scene, 1.0)]
         self.case_forces = [None] * len(self.cases)  # frozen ESL forces (local Q arrays)
         self.q_last = [None] * len(self.cases)
+        # a mechanism's ESL cases: time t_i, frozen rocker moment, last rocker angle
+        self.case_times = [None] * len(self.cases)
+        self.case_moments = [0.0] * len(self.cases)
+        self.theta_last = [None] * len(self.cases)
+        self.phi_last = [None] * len(self.cases)  # level set of each case's last solve
         self.history = History()
         self.tau = float(self.opt["step"])  # HJ step (knot spacings), halved on a setback
         self.iteration = 0
@@ -140,6 +146,11 @@ class Optimizer:
         self.cases = [(c.voltage, c.weight) for c in cases]
         self.case_forces = [c.force for c in cases]
         self.q_last = [c.q.copy() for c in cases]
+        self.case_times = [c.time for c in cases]
+        self.case_moments = [c.moment for c in cases]
+        self.theta_last = [c.theta3 for c in cases]
+        phi = self.setup.model.phi.x.array.copy()  # the design the dynamic states belong to
+        self.phi_last = [phi for _ in cases]
 
     def solve_state(self, case: int = 0) -> int:
         """Solve load case ``case`` for the current design; returns Newton iterations.
@@ -154,6 +165,8 @@ class Optimizer:
         voltage = self.cases[case][0]
         solver.set_extra_force(self.case_forces[case])
         its0 = solver.iterations
+        if setup.joints is not None:
+            return self._solve_mechanism_case(case)
         if self.q_last[case] is not None:
             solver.x.array[:] = self.q_last[case]
             setup.space.q.x.scatter_forward()
@@ -182,6 +195,60 @@ class Optimizer:
         self.q_last[case] = solver.x.array.copy()
         return solver.iterations - its0
 
+    def _solve_mechanism_case(self, case: int) -> int:
+        """A mechanism's ESL case: the whole system (plate + rocker angle, joints exact) at
+        the case's crank angle with its frozen force and rocker moment, warm-started from
+        the last solution of that case (first: the dynamic state).
+
+        If the new design is too far from the last solved one for Newton, the level set
+        is moved there in steps, :math:`\\varphi_s = \\varphi_{old} + s(\\varphi -
+        \\varphi_{old})`, each solve warm-started from the previous one, the step halved on
+        a failure (at most 6 times) -- a continuation in the design."""
+        solver, setup = self.solver, self.setup
+        if self.q_last[case] is None:
+            raise RuntimeError("a mechanism is optimized with ESL load cases (optimize_dynamic)")
+        its0 = solver.iterations
+        phi = setup.model.phi
+        phi_new = phi.x.array.copy()
+        solver.time = solver._t_done = self.case_times[case]
+        solver.extra_moment = self.case_moments[case]
+        setup.model.voltage.value = self.cases[case][0]
+
+        def attempt(values) -> bool:
+            phi.x.array[:] = values
+            solver.x.array[:] = self.q_last[case]
+            solver.theta3 = self.theta_last[case]
+            return solver.solve()[0]
+
+        def accept(values) -> None:
+            self.q_last[case] = solver.x.array.copy()
+            self.theta_last[case] = solver.theta3
+            self.phi_last[case] = values.copy()
+
+        if attempt(phi_new):
+            accept(phi_new)
+            return solver.iterations - its0
+        phi_old = self.phi_last[case] if self.phi_last[case] is not None else phi_new
+        s, ds, cuts = 0.0, 0.5, 0
+        while s < 1.0 and phi_old is not phi_new:
+            s_try = min(1.0, s + ds)
+            values = phi_old + s_try * (phi_new - phi_old)
+            if attempt(values):
+                s = s_try
+                accept(values)
+                ds = min(2 * ds, 1.0 - s) if s < 1.0 else ds
+                continue
+            ds /= 2
+            cuts += 1
+            if cuts > 6:
+                break
+        phi.x.array[:] = phi_new
+        if s < 1.0:
+            raise RuntimeError(f"ESL static solve of the mechanism failed (case {case}, "
+                               f"t = {self.case_times[case]} s), also by design continuation")
+        self.log(f"  ESL case {case}: reached the new design by continuation ({cuts} cuts)")
+        return solver.iterations - its0
+
     def evaluate(self, alpha: np.ndarray):
         """Weighted objective :math:`J = \\sum_c w_c J_c` over the load cases, its gradient
         :math:`dJ/d\\alpha`, the volume fraction and its gradient, and the weighted work
@@ -193,7 +260,7 @@ class Optimizer:
             t0 = time.perf_counter()
             its_c = self.solve_state(c)
             t1 = time.perf_counter()
-            Jc, dJdq = obj.value_and_gradient(self.setup.space, self._baseline())
+            Jc, dJdq = obj.value_and_gradient(self.setup.space, self._baseline(c))
             # a solve that needed no iteration left no factorization of this state
             self.sens.adjoint(self.solver, dJdq, refactor=its_c == 0)
             J += weight * Jc
@@ -209,9 +276,14 @@ class Optimizer:
         return {"J": J, "dJ": self._chain(dJdphi), "V": vf, "dV": self._chain(dV),
                 "density": density, "its": its, "t_solve": t_solve, "t_adjoint": t_adj}
 
-    def _baseline(self):
-        """Reference position of the objective points at the start of actuation."""
+    def _baseline(self, case: int = 0):
+        """Reference position of the objective points at the start of actuation (for a
+        mechanism: on the rigid linkage at the case's time, a design-independent offset)."""
         obj = self.objectives[0]
+        if self.setup.joints is not None and self.case_times[case] is not None:
+            from . import multibody
+            return multibody.rigid_positions(self.setup.joints, np.array(obj.points),
+                                             self.case_times[case])
         lam3 = np.array([self.setup.scale, self.setup.scale, 0.0])
         return np.array([lam3 * np.array([p[0], p[1], 0.0]) for p in obj.points])
 
@@ -311,7 +383,8 @@ class Optimizer:
         if self.mma_state is not None:
             data.update({f"mma_{k}": np.asarray(v) for k, v in self.mma_state.items()})
         states = {"q_pre": self.q_pre, "bc_pre": self.bc_pre, "bc_last": self.solver.bc_values,
-                  **{f"q_last_{c}": q for c, q in enumerate(self.q_last)}}
+                  **{f"q_last_{c}": q for c, q in enumerate(self.q_last)},
+                  **{f"theta_last_{c}": th for c, th in enumerate(self.theta_last)}}
         data.update({k: v for k, v in states.items() if v is not None})
         rank = self.comm.rank
         tmp = path.with_name(f"{path.stem}.{rank}.tmp.npz")
@@ -333,6 +406,8 @@ class Optimizer:
             setattr(self, k, d[k] if k in d else None)
         self.q_last = [d[f"q_last_{c}"] if f"q_last_{c}" in d else None
                        for c in range(len(self.cases))]
+        self.theta_last = [float(d[f"theta_last_{c}"]) if f"theta_last_{c}" in d else None
+                           for c in range(len(self.cases))]
         if "bc_last" in d:
             self.solver.set_bc_values(d["bc_last"])
         mma = {k[4:]: d[k] for k in d.files if k.startswith("mma_")}
@@ -357,8 +432,21 @@ class Optimizer:
         """Iterate until converged or ``max_iterations``; returns the stopping reason."""
         o = self.opt
         update = self._hj_update if o["method"] == "hamilton_jacobi" else self._mma_update
+        alpha_prev, halvings = None, 0
         while self.iteration < o["max_iterations"]:
-            ev = self.evaluate(self.alpha)
+            try:
+                ev = self.evaluate(self.alpha)
+            except RuntimeError as err:
+                # a design whose state cannot be solved: go half way back to the last
+                # solved design (and halve the HJ step), at most 6 times in a row
+                if alpha_prev is None or halvings >= 6:
+                    raise
+                halvings += 1
+                self.alpha = 0.5 * (alpha_prev + self.alpha)
+                self.tau = max(0.5 * self.tau, 1e-3 * o["step"])
+                self.log(f"iteration {self.iteration:4d}: {err}; design step halved")
+                continue
+            halvings = 0
             h = self.history
             t0 = time.perf_counter()
             new_alpha, step, ell = update(ev)
@@ -375,7 +463,7 @@ class Optimizer:
             if self.converged():
                 self.set_design(self.alpha)
                 return "converged"
-            self.alpha = new_alpha
+            alpha_prev, self.alpha = self.alpha, new_alpha
             self.iteration += 1
             if checkpoint is not None:
                 self.save(checkpoint)

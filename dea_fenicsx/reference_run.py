@@ -647,6 +647,9 @@ def main(scene: Scene, out: Path, log: Callable[[str], None] | None = None) -> i
     out = Path(out)
     t0 = time.perf_counter()
     try:
+        if scene["mechanism"]["type"] != "none":
+            raise SceneError("mechanism: the reference solver has no multibody joints; run "
+                             "mechanism scenes with the FEniCSx solver")
         if scene["scene"]["analysis"] == "dynamic":
             result, fields = run_dynamic(scene, log)
         else:
@@ -759,11 +762,12 @@ def run_dynamic(scene: Scene, log: Callable[[str], None] | None = None):
     # static stages before the voltage
     t0 = time.perf_counter()
     stages = []
+    t_start = dyn["t_start"]
     for st in setup.stages:
         if st.name == "voltage":
-            if program(0.0) == 0.0:
+            if program(t_start) == 0.0:
                 continue
-            st = dataclasses.replace(st, voltage=(0.0, program(0.0)))
+            st = dataclasses.replace(st, voltage=(0.0, program(t_start)))
         st.max_cuts = scene["solver"]["max_cuts"]
         stages.append(st)
     setup.stages = stages
@@ -797,7 +801,7 @@ def run_dynamic(scene: Scene, log: Callable[[str], None] | None = None):
             "velocity": {n: [] for n in names}, "kinetic_energy": [], "potential_energy": []}
     v = np.zeros_like(q)
     a = np.zeros_like(q)
-    t_n = 0.0
+    t_n = t_start
 
     def record():
         phi_t = program(t_n)

@@ -167,7 +167,11 @@ SECTIONS: dict[str, list[Key]] = {
         Key("table_value", (list,), [], "V", "Dynamics: voltages of the table."),
     ],
     "dynamics": [
-        Key("t_end", _num, 1.0, "s", "End time of the analysis (from t = 0).", check=_positive),
+        Key("t_start", _num, 0.0, "s",
+            "Start of the analysis: its initial state is the static equilibrium at t_start "
+            "(with a mechanism: the quasi-static state and velocity of the moving mechanism).",
+            check=_nonneg),
+        Key("t_end", _num, 1.0, "s", "End time of the analysis.", check=_positive),
         Key("dt", _num, 0.1, "s", "Time step (and output interval); cut on divergence.",
             check=_positive),
         Key("integrator", (str,), "generalized_alpha", "-",
@@ -202,6 +206,47 @@ SECTIONS: dict[str, list[Key]] = {
             "Stop when the electrode indicator changes on less than this fraction of the film "
             "between outer cycles (mean |H_s new - H_s old| over the vertices).",
             check=_positive),
+    ],
+    "mechanism": [
+        Key("type", (str,), "none", "-",
+            "'rssr': the plate is the coupler of a spatial revolute-spherical-spherical-"
+            "revolute four-bar (crank driven at a prescribed angle, rocker free; joints exact, "
+            "rocker angle an unknown); 'none': a plate held by [[bc]].", choices=("none", "rssr")),
+        Key("crank_pivot", (list,), [0.0, 0.0, 0.0], "m", "Crank ground pivot A0.", check=_triple),
+        Key("crank_axis", (list,), [0.0, 0.0, 1.0], "-", "Crank revolute axis a1 (normalised).",
+            check=_triple),
+        Key("crank_reference", (list,), [1.0, 0.0, 0.0], "-",
+            "Direction of the crank at theta1 = 0 (made normal to a1).", check=_triple),
+        Key("crank_length", _num, 0.03, "m", "Crank length l1 = |A - A0|.", check=_positive),
+        Key("rocker_pivot", (list,), [0.07, 0.0, 0.0], "m", "Rocker ground pivot B0.",
+            check=_triple),
+        Key("rocker_axis", (list,), [0.0, -0.5, 0.8660254037844386], "-",
+            "Rocker revolute axis a2 (normalised).", check=_triple),
+        Key("rocker_reference", (list,), [1.0, 0.0, 0.0], "-",
+            "Direction of the rocker at theta3 = 0 (made normal to a2).", check=_triple),
+        Key("rocker_length", _num, 0.06, "m", "Rocker length l3 = |B - B0|.", check=_positive),
+        Key("crank_angle", _num, 0.0, "rad", "Crank angle theta1 at t = 0."),
+        Key("crank_speed", _num, 6.283185307179586, "rad/s",
+            "Steady crank speed omega (theta1 = theta10 + omega t after the ramp)."),
+        Key("ramp_time", _num, 0.0, "s",
+            "Smooth start: the crank speed rises as (omega/2)(1 - cos(pi t / ramp_time)).",
+            check=_nonneg),
+        Key("branch", (int,), 1, "-", "Assembly mode of the rigid linkage (+1 or -1).",
+            check=lambda v: None if v in (1, -1) else "+1 or -1"),
+        Key("joint_A", (list,), [-0.036, 0.0], "m",
+            "Plate point (x, y) joined to the crank tip A by a spherical joint (a vertex).",
+            check=_pair),
+        Key("joint_B", (list,), [0.036, 0.0], "m",
+            "Plate point joined to the rocker tip B (a vertex); the coupler length l2 is "
+            "|joint_B - joint_A|.", check=_pair),
+        Key("centre", (list,), [0.0, 0.0], "m",
+            "Plate point P on the segment AB (a vertex) where the idle spin of the coupler "
+            "about AB is removed: r_y . e_Z = 0 there.", check=_pair),
+        Key("rocker_inertia", _num, 0.0, "kg m^2", "Rocker moment of inertia J3 about a2.",
+            check=_nonneg),
+        Key("crank_inertia", _num, 0.0, "kg m^2",
+            "Crank moment of inertia J1 about a1 (driver torque and energy only).",
+            check=_nonneg),
     ],
     "loads": [
         Key("steps", (int,), 10, "-", "Initial number of mechanical load steps.",
@@ -268,10 +313,11 @@ SECTIONS: dict[str, list[Key]] = {
     "output": [
         Key("fields", (bool,), True, "-", "Write VTX fields (ParaView) and fields.npz."),
         Key("figures", (list,), ["electrode", "deformed"], "-",
-            "pyvista PNGs to draw: any of 'electrode', 'deformed' ([] = none; pyvista is then "
-            "not imported).",
-            check=lambda v: None if all(f in ("electrode", "deformed") for f in v)
-            else "a list of 'electrode', 'deformed'"),
+            "pyvista figures to draw: any of 'electrode', 'deformed', 'mechanism' (a "
+            "mechanism's dynamic runs: instants PNG and animated GIF) ([] = none; pyvista is "
+            "then not imported).",
+            check=lambda v: None if all(f in ("electrode", "deformed", "mechanism") for f in v)
+            else "a list of 'electrode', 'deformed', 'mechanism'"),
         Key("displacement_scale", _num, 1.0, "-", "Magnification of the deformed-shape figure.",
             check=_positive),
     ],
@@ -536,9 +582,12 @@ def _check_consistency(data: dict, path: Path | None) -> Path | None:
                                         or len(v["table_time"]) != len(v["table_value"])):
             raise SceneError("voltage.table_time: a table needs >= 2 times and as many values")
         d = data["dynamics"]
-        if d["dt"] > d["t_end"]:
-            raise SceneError(f"dynamics.dt: expected a step below t_end = {d['t_end']}")
-        n_out = round(d["t_end"] / d["dt"])
+        if d["t_start"] >= d["t_end"]:
+            raise SceneError(f"dynamics.t_start: expected a start before t_end = {d['t_end']}")
+        if d["dt"] > d["t_end"] - d["t_start"]:
+            raise SceneError(f"dynamics.dt: expected a step below t_end - t_start = "
+                             f"{d['t_end'] - d['t_start']}")
+        n_out = round((d["t_end"] - d["t_start"]) / d["dt"])
         e = data["esl"]
         for s_ in e["steps"]:
             if not isinstance(s_, int) or not 0 <= s_ <= n_out:
@@ -564,9 +613,84 @@ def _check_consistency(data: dict, path: Path | None) -> Path | None:
             raise SceneError("levelset.initial: 'electrode' needs electrode.type = 'shapes'")
         if data["voltage"]["value"] == 0.0:
             raise SceneError("voltage.value: an electrode optimization needs a voltage")
-    if not data["bc"]:
+    if "mechanism" in data["output"]["figures"] and (
+            data["mechanism"]["type"] == "none"
+            or data["scene"]["analysis"] not in ("dynamic", "optimize_dynamic")):
+        raise SceneError("output.figures: 'mechanism' needs a [mechanism] and a dynamic "
+                         "analysis (dynamic or optimize_dynamic)")
+    if data["mechanism"]["type"] != "none":
+        if data["bc"]:
+            raise SceneError("bc: a mechanism's coupler is held by its joints only; remove the "
+                             "[[bc]] tables (or set mechanism.type = 'none')")
+        _check_mechanism(data, inside)
+    elif not data["bc"]:
         raise SceneError("bc: at least one boundary condition is needed to remove rigid motions")
     return mesh_path
+
+
+def mechanism_joints(data: dict):
+    """The :class:`multibody.Joints` of a scene's [mechanism] (type 'rssr'); ValueError if
+    the links are inconsistent."""
+    import numpy as np
+
+    from . import multibody
+
+    m = data["mechanism"]
+
+    def unit(v):
+        v = np.asarray(v, float)
+        return v / np.linalg.norm(v)
+
+    def normal_part(ref, axis):
+        r = np.asarray(ref, float) - (np.asarray(ref, float) @ axis) * axis
+        if np.linalg.norm(r) < 1e-9:
+            raise ValueError("a reference direction is parallel to its axis")
+        return r / np.linalg.norm(r)
+
+    a1, a2 = unit(m["crank_axis"]), unit(m["rocker_axis"])
+    XA, XB = np.asarray(m["joint_A"], float), np.asarray(m["joint_B"], float)
+    rssr = multibody.RSSR(
+        A0=m["crank_pivot"], a1=a1, e1=normal_part(m["crank_reference"], a1),
+        l1=m["crank_length"], B0=m["rocker_pivot"], a2=a2,
+        e3=normal_part(m["rocker_reference"], a2), l3=m["rocker_length"],
+        l2=float(np.linalg.norm(XB - XA)), theta10=m["crank_angle"], omega=m["crank_speed"],
+        ramp_time=m["ramp_time"], branch=m["branch"])
+    return multibody.Joints(rssr, tuple(XA), tuple(XB), tuple(m["centre"]),
+                            m["rocker_inertia"], m["crank_inertia"])
+
+
+def _check_mechanism(data: dict, inside) -> None:
+    import numpy as np
+
+    m = data["mechanism"]
+    for key in ("crank_axis", "rocker_axis"):
+        if np.linalg.norm(m[key]) == 0:
+            raise SceneError(f"mechanism.{key}: expected a non-zero vector")
+    for key in ("joint_A", "joint_B", "centre"):
+        inside(m[key], f"mechanism.{key}")
+    if data["plate"]["variant"] != "ancf":
+        raise SceneError("plate.variant: the mechanism's spin condition acts on the ANCF "
+                         "gradient r_y; use 'ancf'")
+    if data["prestretch"]["mode"] == "stage":
+        raise SceneError("prestretch.mode: a coupler held by two spherical joints cannot keep "
+                         "an equibiaxial prestretch; use 'reference' (the stretched film as "
+                         "the stress-free plate) or 'none'")
+    if data["scene"]["analysis"] == "optimize":
+        raise SceneError("scene.analysis: a mechanism is optimized over its motion: use "
+                         "'optimize_dynamic' (or 'static' / 'dynamic' to analyse it)")
+    try:
+        joints = mechanism_joints(data)
+    except ValueError as err:
+        raise SceneError(f"mechanism: {err}") from None
+    d = data["dynamics"]
+    t0 = d["t_start"]
+    t1 = d["t_end"] if data["scene"]["analysis"] in ("dynamic", "optimize_dynamic") else t0
+    times = np.linspace(t0, t1, 201)
+    margin = joints.rssr.transmission_margin(times)
+    if not margin > 0.02:
+        raise SceneError(f"mechanism: the rigid linkage reaches a singular (or unassemblable) "
+                         f"position between t = {t0} and {t1} s (margin {margin:.3g}); change "
+                         "the link lengths, pivots or the analysis window")
 
 
 def key_table() -> str:

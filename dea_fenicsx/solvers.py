@@ -90,6 +90,7 @@ class NewtonSolver:
         if atol is None:
             stiff = max(model.material.mu, model.material.bulk)
             atol = 1e-13 * stiff * model.H * L
+        self._atol = float(atol)
         snes = PETSc.SNES().create(space.mesh.comm)
         snes.setOptionsPrefix(prefix)
         opts = PETSc.Options()
@@ -214,6 +215,23 @@ class NewtonSolver:
         finite = bool(np.isfinite(self.x.array_r).all()) and np.isfinite(self.snes.getFunctionNorm())
         self._sync(self.x)
         return reason > 0 and finite, its, reason
+
+    def adjoint_solve(self, rhs: np.ndarray, refactor: bool = False) -> np.ndarray:
+        """:math:`K\\lambda = b` with :math:`\\lambda_i = 0` on the Dirichlet DOFs, using the
+        last factorization (``refactor``: assemble and factorize the tangent at the current
+        state first).  ``rhs``: local array on Q; returns the owned part of
+        :math:`\\lambda`."""
+        ksp = self.snes.getKSP()
+        if refactor:
+            ksp.setOperators(self.tangent())
+        b, lam = self.x.duplicate(), self.x.duplicate()
+        b.array[:] = rhs[: len(b.array)]
+        b.array[self.bc_local] = 0.0
+        ksp.solve(b, lam)
+        out = lam.array.copy()
+        b.destroy()
+        lam.destroy()
+        return out
 
     def tangent(self):
         """Assemble and return the constrained tangent at the current state."""

@@ -199,3 +199,28 @@ def test_optimization_run_writes_design_and_history(tmp_path):
     assert design["alpha"].shape == design["knots"][:, 0].shape
     assert not (tmp_path / ".opt.partial").exists()
     assert not list(out.glob("checkpoint*"))
+
+
+def test_mechanism_scene_writes_joints_figures_and_stops_cleanly(tmp_path):
+    """A coarse RSSR run: results carry the rocker angle, the joint residuals (< 1e-10 m)
+    and the driver work, plus the mechanism figures; a voltage beyond the coupler's pull-in
+    stops with exit 3, a message and no result directory."""
+    raw = tomllib.loads((ROOT / "demos/scenes/rssr_dynamic.toml").read_text())
+    raw["geometry"]["divisions"] = [12, 6]
+    raw["electrode"]["heaviside_width"] = 6e-3
+    raw["dynamics"]["t_end"] = 0.14
+    raw["output"] = {"fields": False, "figures": ["mechanism"]}
+    out = tmp_path / "out"
+    cli("run", _write_scene(tmp_path / "rssr.toml", raw), "--out", out, code=0)
+    res = _strict_json(out / "results.json")
+    assert res["mechanism"]["max_joint_residual"] < 1e-10
+    mech = res["history"]["mechanism"]
+    assert len(mech["theta3"]) == len(res["history"]["t"]) == 3
+    assert all(abs(a - b) < 0.05 for a, b in zip(mech["theta3"], mech["theta3_rigid"]))
+    assert (out / "mechanism.png").is_file() and (out / "mechanism.gif").is_file()
+    raw["voltage"].update(program="constant", value=60000.0)  # ebar = 0.91 > 0.69
+    raw["solver"]["max_cuts"] = 4
+    bad = tmp_path / "bad"
+    proc = cli("run", _write_scene(tmp_path / "bad.toml", raw), "--out", bad, code=3)
+    assert "stopped" in proc.stderr and "Traceback" not in proc.stderr
+    assert not bad.exists()

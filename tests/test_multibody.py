@@ -178,65 +178,78 @@ def test_bad_branch_argument_and_hashable():
     assert M == dataclasses.replace(M)
 
 
-def test_rigid_coupler_limit_matches_closed_form_kinematics():
-    """A very stiff DE plate as the coupler (no voltage): the rocker angle of the
-    quasi-static mechanism equals the closed-form RSSR kinematics to 1e-6 rad, with the
-    joint residuals below 1e-10 m."""
+def _coupler(nx, ny, material, thickness=1e-3):
     from mpi4py import MPI
 
     from dea_fenicsx import geometry, kinematics, model as model_mod
-    from dea_fenicsx.multibody import DEFAULT_RSSR, QuasiStaticRSSR
 
+    l2 = DEFAULT_RSSR.l2
+    b = l2 / 2
+    msh = geometry.to_dolfinx(geometry.rectangle(-l2 / 2, -b / 2, l2, b, nx, ny), MPI.COMM_WORLD)
+    return model_mod.PlateModel(kinematics.plate_space(msh, "ancf"), thickness, material,
+                                quadrature_degree=5)
+
+
+def _joints(rssr=DEFAULT_RSSR, **kw):
+    from dea_fenicsx.multibody import Joints
+
+    return Joints(rssr, (-rssr.l2 / 2, 0.0), (rssr.l2 / 2, 0.0), (0.0, 0.0), **kw)
+
+
+def test_rigid_coupler_limit_matches_closed_form_kinematics():
+    """A very stiff plate as the coupler (no voltage): the rocker angle of the static
+    mechanism (bordered Newton on plate + rocker angle) equals the closed-form RSSR
+    kinematics to 1e-6 rad over a whole crank cycle, with the joint residuals below 1e-10 m
+    and the system positive definite (the spin condition removes the idle spin)."""
+    from dea_fenicsx import model as model_mod
+    from dea_fenicsx.multibody import MechanismStatic
+
+    m = _coupler(8, 4, model_mod.Material(1e9, 0.0, "logJ"))
+    mech = MechanismStatic(m, _joints())
     rssr = DEFAULT_RSSR
-    l2, b = rssr.l2, rssr.l2 / 2
-    pm = geometry.rectangle(-l2 / 2, -b / 2, l2, b, 8, 4)
-    msh = geometry.to_dolfinx(pm, MPI.COMM_WORLD)
-    space = kinematics.plate_space(msh, "ancf")
-    m = model_mod.PlateModel(space, 1e-3, model_mod.Material(1e9, 0.0, "logJ"),
-                             quadrature_degree=5)
-    mech = QuasiStaticRSSR(rssr, m)
-    for t in (0.1, 0.2, 0.3):
-        th1 = rssr.crank_angle(t)
-        exact = rssr.rocker_angle(th1)
-        th3 = mech.solve(th1, exact + 0.02)
-        assert abs(th3 - exact) < 1e-6, (t, th3, exact)
-        rA, rB = mech.joint_residuals(th1)
-        assert rA < 1e-10 and rB < 1e-10
+    for k, t in enumerate(np.linspace(0.0, 1.0, 13)):
+        exact = rssr.rocker_angle(rssr.crank_angle(t))
+        # start from a rigid placement with a wrong rocker angle (the joint at B is then
+        # 1.2 mm off the rigid closure): Newton must find the rocker angle itself
+        mech.place(t, exact + 0.02 * (-1) ** k)
+        ok, its, _ = mech.solve()
+        assert ok and its >= 3, t
+        assert abs(mech.theta3 - exact) < 1e-6, (t, mech.theta3, exact)
+        rA, rB = mech.joint_residuals()
+        assert rA < 1e-10 and rB < 1e-10 and mech.spin_residual() < 1e-14
+        assert mech.negative_eigenvalues() == 0 and mech.schur > 0
 
 
 def test_actuated_coupler_follows_the_homogeneous_expansion():
     """A fully electroded, free DE coupler expands equibiaxially by the model's own
     homogeneous stretch lambda(Phi); held by two spherical joints and a free rocker it
     stays stress-free, so the rocker angle equals the closed-form RSSR kinematics with the
-    coupler length lambda * l2."""
+    coupler length lambda * l2 (voltage ramped with solvers.run_stage on the mechanism)."""
     import dataclasses
     import sys
     from pathlib import Path
 
-    from mpi4py import MPI
-
-    from dea_fenicsx import geometry, kinematics, model as model_mod, solvers
-    from dea_fenicsx.multibody import DEFAULT_RSSR, QuasiStaticRSSR
+    from dea_fenicsx import model as model_mod, solvers
+    from dea_fenicsx.multibody import MechanismStatic
 
     sys.path.insert(0, str(Path(__file__).parent))
     from test_equibiaxial import EPS, MU, PHI_SCALE, stretch_at
 
     rssr = DEFAULT_RSSR
-    l2, b = rssr.l2, rssr.l2 / 2
-    msh = geometry.to_dolfinx(geometry.rectangle(-l2 / 2, -b / 2, l2, b, 8, 4), MPI.COMM_WORLD)
-    m = model_mod.PlateModel(kinematics.plate_space(msh, "ancf"), 1e-3,
-                             model_mod.Material(MU, 1000 * MU, "penalty", eps=EPS),
-                             quadrature_degree=5)
-    mech = QuasiStaticRSSR(rssr, m, solvers.NewtonOptions(max_it=40))
-    th1 = rssr.crank_angle(0.2)
-    th3 = rssr.rocker_angle(th1)
-    # A voltage ramp, each step warm-started.  Kept below ebar = 0.3: the stress-free free
-    # coupler is marginally stable, and above that the secant's trial states (a few um of
-    # compressive mismatch) buckle it; the paper's prestretched coupler is in tension.
-    for ebar in np.arange(0.05, 0.251, 0.05):
-        m.voltage.value = ebar * PHI_SCALE
-        th3 = mech.solve(th1, th3)
+    m = _coupler(8, 4, model_mod.Material(MU, 1000 * MU, "penalty", eps=EPS))
+    mech = MechanismStatic(m, _joints(), solvers.NewtonOptions(max_it=40))
+    t = 0.2
+    mech.place(t, rssr.rocker_angle(rssr.crank_angle(t)))
+    v_prev = 0.0
+    for ebar in (0.1, 0.2, 0.3, 0.4, 0.5):
+        res = solvers.run_stage(mech, solvers.Stage("voltage", 2, (v_prev, ebar * PHI_SCALE)))
+        assert res.status == solvers.STATUS_OK, res.message
+        v_prev = ebar * PHI_SCALE
         lam = stretch_at("penalty", 1000 * MU, ebar)
-        exact = dataclasses.replace(rssr, l2=lam * l2).rocker_angle(th1)
-        assert abs(th3 - exact) < 1e-8, (ebar, th3, exact)
-        assert max(mech.joint_residuals(th1)) < 1e-12
+        exact = dataclasses.replace(rssr, l2=lam * l2_of(rssr)).rocker_angle(rssr.crank_angle(t))
+        assert abs(mech.theta3 - exact) < 1e-8, (ebar, mech.theta3, exact)
+        assert max(mech.joint_residuals()) < 1e-12
+
+
+def l2_of(rssr):
+    return rssr.l2
