@@ -146,7 +146,8 @@ def optimize_dynamic(setup, log=None, checkpoint=None, resume: bool = False):
     log = log or (lambda _m: None)
     e = setup.scene["esl"]
     opt = optimizer.Optimizer(setup, log)
-    history = {"outer": [], "inner_iterations": [], "dynamic_objective": [], "weights": [],
+    history = {"outer": [], "inner_iterations": [], "dynamic_objective": [], "responses": [],
+               "times": [], "weights": [],
                "design_change": [], "t_dynamic": [], "t_inner": [], "esl_mismatch": [],
                "alpha": [opt.alpha.tolist()]}
     model = setup.model
@@ -192,12 +193,13 @@ def optimize_dynamic(setup, log=None, checkpoint=None, resume: bool = False):
         change = mean_all(np.abs(h_new - h_old))  # fraction of the film that changed
         h_old = h_new
         for key, val in (("outer", k), ("inner_iterations", e["inner_iterations"]),
-                         ("dynamic_objective", J_dyn), ("weights", w.tolist()),
+                         ("dynamic_objective", J_dyn), ("responses", responses),
+                         ("times", [c.time for c in cases]), ("weights", w.tolist()),
                          ("design_change", change), ("t_dynamic", t1 - t0),
                          ("t_inner", t2 - t1),
                          ("esl_mismatch", [c.integrator_mismatch for c in cases]),
                          ("alpha", opt.alpha.tolist())):
-            history[key].append(val)
+            history.setdefault(key, []).append(val)
         log(f"outer {k}: dynamic objective {J_dyn:.6e}, {e['inner_iterations']} inner "
             f"iterations, design change {change:.2e}, dynamic analysis {t1 - t0:.1f} s, "
             f"inner loop {t2 - t1:.1f} s")
