@@ -310,6 +310,7 @@ def write_outputs(outcome, directory: Path, log, extra: dict | None = None) -> N
         "steps": sum(len(r.steps) for r in outcome.stage_results),
         "newton_iterations": sum(r.newton_iterations for r in outcome.stage_results),
         "timings": {**setup.timings, **outcome.timings},
+        **({"mechanism": outcome.mechanism} if outcome.mechanism else {}),
         **(extra or {}),
     }
     if setup.mesh.comm.rank == 0:

@@ -224,3 +224,24 @@ def test_mechanism_scene_writes_joints_figures_and_stops_cleanly(tmp_path):
     proc = cli("run", _write_scene(tmp_path / "bad.toml", raw), "--out", bad, code=3)
     assert "stopped" in proc.stderr and "Traceback" not in proc.stderr
     assert not bad.exists()
+
+
+def test_mechanism_static_mpi_matches_serial(tmp_path):
+    """The bordered mechanism solve is parallel-consistent: 2 MPI ranks give the serial
+    rocker angle, probes and fields (static equilibrium of the RSSR at t_start)."""
+    raw = tomllib.loads((ROOT / "demos/scenes/rssr_dynamic.toml").read_text())
+    raw["scene"]["analysis"] = "static"
+    raw["geometry"]["divisions"] = [12, 6]
+    raw["electrode"]["heaviside_width"] = 6e-3
+    raw["voltage"].update(value=8000.0, steps=2)
+    raw["output"] = {"figures": [], "fields": True}
+    sc = _write_scene(tmp_path / "m.toml", raw)
+    cli("run", sc, "--out", tmp_path / "serial", code=0)
+    mpiexec = Path(sys.executable).parent / "mpiexec"
+    proc = subprocess.run([str(mpiexec), "-n", "2", sys.executable, "-m", "dea_fenicsx.cli", "run",
+                           str(sc), "--out", str(tmp_path / "mpi")], capture_output=True,
+                          text=True, cwd=ROOT, timeout=600, env={**os.environ, "CI": "true"})
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    a, b = (_strict_json(tmp_path / d / "results.json")["mechanism"] for d in ("serial", "mpi"))
+    assert abs(a["theta3"] - b["theta3"]) < 1e-10 and b["joint_residual_B"] < 1e-10
+    cli("crosscheck", tmp_path / "serial", tmp_path / "mpi", "--rtol", "1e-8", code=0)
