@@ -25,6 +25,16 @@ Generalized-alpha (Chung & Hulbert 1993) with spectral radius :math:`\\rho_\\inf
 :math:`q_{n+1}`; Newton's tangent is :math:`(1-\\alpha_f)K + (1-\\alpha_m)/(\\beta h^2) M +
 (1-\\alpha_f)\\gamma/(\\beta h) C`.  :math:`\\rho_\\infty = 1` is the energy-conserving
 trapezoidal rule (for linear problems); :math:`\\alpha_m = \\alpha_f = 0` gives Newmark.
+
+``scheme = "arnold_bruls"`` (Arnold & Bruls 2007, the form for flexible multibody
+systems) imposes the balance at :math:`t_{n+1}` with the true acceleration
+:math:`\\ddot q_{n+1}`, :math:`M\\ddot q_{n+1} + C v_{n+1} + f_{int}(q_{n+1}) = f_{ext}(t_{n+1})`,
+and carries the alpha weights in the Newmark acceleration variable only:
+:math:`(1-\\alpha_m) a_{n+1} + \\alpha_m a_n = (1-\\alpha_f)\\ddot q_{n+1} + \\alpha_f\\ddot q_n`.
+It never evaluates forces at a linear interpolation of two positions, which under large
+rigid rotations (a mechanism's coupler) is a spuriously strained state; tangent
+:math:`K + (1-\\alpha_m)/((1-\\alpha_f)\\beta h^2) M + \\gamma/(\\beta h) C`.  With
+:math:`\\alpha_f = 0` (:math:`\\rho_\\infty = 0`) both schemes are the same.
 A step whose Newton solve fails is retried with half the step (sub-steps), a bounded
 number of times.
 """
@@ -114,8 +124,13 @@ class GeneralizedAlphaSolver(solvers.NewtonSolver):
     """
 
     def __init__(self, model, bc_dofs, params: AlphaParameters, program: VoltageProgram,
-                 rayleigh=(0.0, 0.0), options=None, kelvin_voigt: float = 0.0):
+                 rayleigh=(0.0, 0.0), options=None, kelvin_voigt: float = 0.0,
+                 scheme: str = "chung_hulbert"):
+        if scheme not in ("chung_hulbert", "arnold_bruls"):
+            raise ValueError(f"unknown generalized-alpha scheme '{scheme}'")
         super().__init__(model, bc_dofs, options, prefix="dea_dynamic_")
+        self.scheme = scheme
+        self._ab = scheme == "arnold_bruls"
         self.kv = _KelvinVoigt(model, kelvin_voigt) if kelvin_voigt > 0 else None
         self.p, self.program = params, program
         self.M = mass_matrix(model)
@@ -126,6 +141,8 @@ class GeneralizedAlphaSolver(solvers.NewtonSolver):
         self.a_n = self.q_state.duplicate()
         self.v_n.set(0.0)
         self.a_n.set(0.0)
+        self.qdd_n = self.q_state.duplicate()  # true acceleration (Arnold-Bruls state)
+        self.qdd_n.set(0.0)
         self.h = 1.0
         self.t_n = 0.0
         # work vectors of the residual (a hot path: no allocation per call)
@@ -157,27 +174,41 @@ class GeneralizedAlphaSolver(solvers.NewtonSolver):
         out.axpy(self.h * self.p.gamma, a_new)
 
     def _sync(self, x) -> None:
-        af = self.p.alpha_f
+        af = 0.0 if self._ab else self.p.alpha_f
         x.copy(self.q_state)
         self.q_state.scale(1 - af)
         self.q_state.axpy(af, self.q_n)
         self.model.space.q.x.scatter_forward()
         self.model.space.prolong()
 
+    def _true_accel(self, a_new, out) -> None:
+        """Arnold-Bruls: :math:`\\ddot q_{n+1} = ((1-\\alpha_m) a_{n+1} + \\alpha_m a_n -
+        \\alpha_f\\ddot q_n)/(1-\\alpha_f)`."""
+        p = self.p
+        a_new.copy(out)
+        out.scale((1 - p.alpha_m) / (1 - p.alpha_f))
+        out.axpy(p.alpha_m / (1 - p.alpha_f), self.a_n)
+        out.axpy(-p.alpha_f / (1 - p.alpha_f), self.qdd_n)
+
     def _add_residual_terms(self, x, F) -> None:
-        """F += M a_{n+1-alpha_m} (+ C v_{n+1-alpha_f}, + the Kelvin-Voigt force)."""
+        """F += M a_{n+1-alpha_m} (+ C v_{n+1-alpha_f}, + the Kelvin-Voigt force); for
+        Arnold-Bruls F += M qdd_{n+1} + C v_{n+1} (+ Kelvin-Voigt at v_{n+1})."""
         p = self.p
         a, acc, tmp, v = self._work, self._acc, self._tmp, self._vel
         self._accel(x, a)
+        af = 0.0 if self._ab else p.alpha_f
         if self.kv is not None or self.C is not None:
             self._velocity(a, v)  # v_{n+1}, then the alpha-state velocity
-            v.scale(1 - p.alpha_f)
-            v.axpy(p.alpha_f, self.v_n)
+            v.scale(1 - af)
+            v.axpy(af, self.v_n)
         if self.kv is not None:
             self.kv.residual(v, F)
-        a.copy(acc)
-        acc.scale(1 - p.alpha_m)
-        acc.axpy(p.alpha_m, self.a_n)
+        if self._ab:
+            self._true_accel(a, acc)
+        else:
+            a.copy(acc)
+            acc.scale(1 - p.alpha_m)
+            acc.axpy(p.alpha_m, self.a_n)
         self.M.mult(acc, tmp)
         F.axpy(1.0, tmp)
         if self.C is not None:
@@ -186,21 +217,25 @@ class GeneralizedAlphaSolver(solvers.NewtonSolver):
 
     def _add_tangent_terms(self, J) -> None:
         p, h = self.p, self.h
-        J.scale(1 - p.alpha_f)
-        J.axpy((1 - p.alpha_m) / (p.beta * h * h), self.M,
-               structure=J.Structure.SUBSET_NONZERO_PATTERN)
+        if self._ab:  # d/dq_{n+1} of M qdd_{n+1} + C v_{n+1} + f(q_{n+1})
+            c_k, c_m = 1.0, (1 - p.alpha_m) / ((1 - p.alpha_f) * p.beta * h * h)
+        else:
+            c_k, c_m = 1 - p.alpha_f, (1 - p.alpha_m) / (p.beta * h * h)
+        if c_k != 1.0:
+            J.scale(c_k)
+        J.axpy(c_m, self.M, structure=J.Structure.SUBSET_NONZERO_PATTERN)
         if self.C is not None:
-            J.axpy((1 - p.alpha_f) * p.gamma / (p.beta * h), self.C,
+            J.axpy(c_k * p.gamma / (p.beta * h), self.C,
                    structure=J.Structure.SUBSET_NONZERO_PATTERN)
         if self.kv is not None:
-            self.kv.add_tangent(J, 1 - p.alpha_f, (1 - p.alpha_f) * p.gamma / (p.beta * h))
+            self.kv.add_tangent(J, c_k, c_k * p.gamma / (p.beta * h))
 
     # one step
     def step(self, h: float) -> tuple[bool, int]:
         """Advance from :math:`t_n` by ``h``; on success the state moves to :math:`t_{n+1}`."""
         p = self.p
         self.h = h
-        t_alpha = self.t_n + (1 - p.alpha_f) * h
+        t_alpha = self.t_n + (1 if self._ab else 1 - p.alpha_f) * h
         self.model.voltage.value = self.program(t_alpha)
         # predictor: constant acceleration
         self.q_n.copy(self.x)
@@ -212,29 +247,51 @@ class GeneralizedAlphaSolver(solvers.NewtonSolver):
         self.iterations += its
         ok = self.snes.getConvergedReason() > 0 and bool(np.isfinite(self.x.array_r).all())
         if ok:
-            a_new = self.x.duplicate()
-            self._accel(self.x, a_new)
-            v_new = self.x.duplicate()
-            self._velocity(a_new, v_new)
-            self.x.copy(self.q_n)
-            v_new.copy(self.v_n)
-            a_new.copy(self.a_n)
-            a_new.destroy()
-            v_new.destroy()
+            self._advance()
             self.t_n += h
         self.set_state_to(self.q_n)
         return ok, its
 
+    def _advance(self) -> None:
+        """Move the step state to the converged q_{n+1} (self.x): v, a (and qdd)."""
+        a_new, v_new = self.x.duplicate(), self.x.duplicate()
+        self._accel(self.x, a_new)
+        self._velocity(a_new, v_new)
+        if self._ab:
+            qdd = self.x.duplicate()
+            self._true_accel(a_new, qdd)
+            qdd.copy(self.qdd_n)
+            qdd.destroy()
+        self.x.copy(self.q_n)
+        v_new.copy(self.v_n)
+        a_new.copy(self.a_n)
+        a_new.destroy()
+        v_new.destroy()
+
+    @property
+    def acceleration(self):
+        """The acceleration at t_n: the true one for Arnold-Bruls, else the Newmark
+        acceleration variable a_n."""
+        return self.qdd_n if self._ab else self.a_n
+
+    def set_initial(self, q, v, a) -> None:
+        """Initial state at t_n (local arrays): position, velocity and acceleration (both
+        Newmark's variable and the true acceleration start from ``a``)."""
+        n = len(self.q_n.array)
+        for vec, val in ((self.q_n, q), (self.v_n, v), (self.a_n, a), (self.qdd_n, a)):
+            vec.array[:] = np.asarray(val)[:n]
+        self.set_state_to(self.q_n)
+
     def snapshot(self) -> tuple:
-        """Copies of the step state (q_n, v_n, a_n, t_n) for :meth:`restore`."""
-        return (self.q_n.copy(), self.v_n.copy(), self.a_n.copy(), self.t_n)
+        """Copies of the step state (q_n, v_n, a_n, qdd_n, t_n) for :meth:`restore`."""
+        return (self.q_n.copy(), self.v_n.copy(), self.a_n.copy(), self.qdd_n.copy(), self.t_n)
 
     def restore(self, snap) -> None:
         """Return to a :meth:`snapshot` (the vectors of the snapshot are released)."""
-        for src, dst in zip(snap[:3], (self.q_n, self.v_n, self.a_n), strict=True):
+        for src, dst in zip(snap[:4], (self.q_n, self.v_n, self.a_n, self.qdd_n), strict=True):
             src.copy(dst)
             src.destroy()
-        self.t_n = snap[3]
+        self.t_n = snap[4]
         self.set_state_to(self.q_n)
 
     def record(self) -> dict:
@@ -389,7 +446,7 @@ def integrate(solver: GeneralizedAlphaSolver, t_end: float, dt: float, probes=No
         if keep_states:
             traj.q.append(solver.q_n.array.copy())
             traj.v.append(solver.v_n.array.copy())
-            traj.a.append(solver.a_n.array.copy())
+            traj.a.append(solver.acceleration.array.copy())
 
     record()
     n_out = int(round((t_end - solver.t_n) / dt))
@@ -411,7 +468,7 @@ def integrate(solver: GeneralizedAlphaSolver, t_end: float, dt: float, probes=No
                     raise RuntimeError(f"time step failed at t = {solver.t_n:.6g} s even with "
                                        f"h = {h:.3g} s")
             else:
-                for vec in snap[:3]:
+                for vec in snap[:4]:
                     vec.destroy()
         solver.t_n = target
         record()

@@ -85,8 +85,9 @@ non-singular iff :math:`K_{ff}` is (the joint and spin conditions remove every r
 motion; the remaining modes are elastic) and the Schur complement
 :math:`s = k - c_a\\cdot K_{ff}^{-1}c_1 \\ne 0`; :math:`s > 0` and MUMPS's inertia report
 stability.  :class:`MechanismStatic` (the ESL static problems, ``run_stage`` voltage
-ramps), :class:`MechanismDynamic` (generalized-alpha for plate and rocker angle; the
-driver work is accumulated from the balance-point reaction at A) and the adjoint
+ramps), :class:`MechanismDynamic` (generalized-alpha in the Arnold-Bruls form for plate and
+rocker angle; the driver work is the trapezoidal sum of the crank's force on the plate
+over the crank tip's increments) and the adjoint
 (:meth:`_Border.adjoint_solve`, the transposed bordered system) all use it.
 """
 
@@ -860,9 +861,13 @@ class MechanismStatic(_Border, solvers.NewtonSolver):
 class MechanismDynamic(_Border, dynamics.GeneralizedAlphaSolver):
     """Generalized-alpha for the RSSR with the plate coupler: the plate's equations
     (:class:`dynamics.GeneralizedAlphaSolver`) bordered by the rocker's
-    :math:`J_3\\ddot\\theta_3 + B'(\\theta_3)\\cdot G_B = 0`, with :math:`\\theta_3` integrated by
-    the same Newmark/alpha rules (state ``th_n, w_n, b_n``: angle, rate, acceleration) and
-    the crank tip prescribed at :math:`t_{n+1}`.  The joints hold exactly at every step.
+    :math:`J_3\\ddot\\theta_3 + B'(\\theta_3)\\cdot G_B = 0`, both in the Arnold-Bruls form
+    (balance at :math:`t_{n+1}`; no forces at interpolated positions, which under the
+    coupler's large rotations would be spuriously strained), :math:`\\theta_3` integrated by
+    the same rules (state ``th_n, w_n, b_n, thdd_n``: angle, rate, Newmark acceleration
+    variable, true acceleration) and the crank tip prescribed at :math:`t_{n+1}`.  The
+    joints hold exactly at every step.  Start with :meth:`set_initial` and
+    :meth:`set_initial_rocker`.
     """
 
     def __init__(self, model, joints: Joints, params, program, rayleigh=(0.0, 0.0),
@@ -870,29 +875,41 @@ class MechanismDynamic(_Border, dynamics.GeneralizedAlphaSolver):
         bc = np.concatenate([_Border.joint_dofs(model.space, joints),
                              np.asarray(bc_dofs, dtype=np.int32)]).astype(np.int32)
         dynamics.GeneralizedAlphaSolver.__init__(self, model, bc, params, program, rayleigh,
-                                                 options, kelvin_voigt=kelvin_voigt)
+                                                 options, kelvin_voigt=kelvin_voigt,
+                                                 scheme="arnold_bruls")
         self._init_border(joints, model.space)
-        self.th_n = self.w_n = self.b_n = 0.0
+        self.th_n = self.w_n = self.b_n = self.thdd_n = 0.0
         self.driver_work = 0.0  # accumulated work of the crank drive [J]
+        self._F_A = None  # crank force at t_n (trapezoidal driver work)
 
-    def _theta_alpha(self, th):
-        af = self.p.alpha_f
-        return (1 - af) * th + af * self.th_n, 1 - af
+    def set_initial_rocker(self, theta3: float, rate: float, acceleration: float) -> None:
+        """Initial rocker angle, rate and acceleration at t_n (after :meth:`set_initial`)."""
+        self.th_n, self.w_n, self.b_n = theta3, rate, acceleration
+        self.thdd_n, self.theta3, self.time = acceleration, theta3, self.t_n
+        self._F_A = None
 
+    # Arnold-Bruls: the balance at t_{n+1}, so the virtual displacement is B'(theta_{n+1})
     def _theta_acc(self, th):
+        """Newmark acceleration variable b_{n+1}(theta_{n+1})."""
         p, h = self.p, self.h
         return (th - self.th_n - h * self.w_n) / (p.beta * h * h) - (0.5 / p.beta - 1) * self.b_n
 
+    def _theta_true_acc(self, b):
+        p = self.p
+        return ((1 - p.alpha_m) * b + p.alpha_m * self.b_n - p.alpha_f * self.thdd_n) \
+            / (1 - p.alpha_f)
+
     def _rocker_terms(self, th):
         p, J3 = self.p, self.joints.rocker_inertia
-        a = self._theta_acc(th)
-        return (J3 * ((1 - p.alpha_m) * a + p.alpha_m * self.b_n),
-                J3 * (1 - p.alpha_m) / (p.beta * self.h ** 2))
+        return (J3 * self._theta_true_acc(self._theta_acc(th)),
+                J3 * (1 - p.alpha_m) / ((1 - p.alpha_f) * p.beta * self.h ** 2))
 
     def step(self, h: float) -> tuple[bool, int]:
         p = self.p
         self.h = h
-        self.model.voltage.value = self.program(self.t_n + (1 - p.alpha_f) * h)
+        if self._F_A is None:
+            self._F_A = self.crank_force()
+        self.model.voltage.value = self.program(self.t_n + h)
         # predictor: the last state carried rigidly with the mechanism (strain-preserving;
         # the rocker angle by the constant-acceleration rule)
         self.q_n.copy(self.x)
@@ -900,24 +917,20 @@ class MechanismDynamic(_Border, dynamics.GeneralizedAlphaSolver):
         self._move_rigidly(self.x, self.t_n, self.th_n, self.t_n + h, self.theta3)
         ok, its = self._border_solve(self.t_n + h)
         if ok:
-            # work of the driver over the step: the balance-point reaction at A (the joint
-            # rows of the converged residual) on the crank tip's increment, plus the crank's
-            # own kinetic energy change -- the discrete counterpart of int tau dtheta1
+            # work of the driver over the step: the mean of the crank's forces on the plate
+            # at t_n and t_{n+1} (the joint rows of the converged residuals) on the crank
+            # tip's increment, plus the crank's own kinetic energy change -- the discrete
+            # counterpart of int tau dtheta1 that the trapezoidal rule balances
             m, J1 = self.mech, self.joints.crank_inertia
             F_A = self._joint_sum(self._vecs[0], self.dofs_A)
             dA = m.crank_tip(m.crank_angle(self.t_n + h)) - m.crank_tip(m.crank_angle(self.t_n))
-            self.driver_work += float(F_A @ dA) + 0.5 * J1 * (
+            self.driver_work += float(0.5 * (self._F_A + F_A) @ dA) + 0.5 * J1 * (
                 m.crank_rate(self.t_n + h) ** 2 - m.crank_rate(self.t_n) ** 2)
-            a_new, v_new = self.x.duplicate(), self.x.duplicate()
-            self._accel(self.x, a_new)
-            self._velocity(a_new, v_new)
-            self.x.copy(self.q_n)
-            v_new.copy(self.v_n)
-            a_new.copy(self.a_n)
-            a_new.destroy()
-            v_new.destroy()
+            self._F_A = F_A
+            self._advance()
             b = self._theta_acc(self.theta3)
             self.w_n += h * ((1 - p.gamma) * self.b_n + p.gamma * b)
+            self.thdd_n = self._theta_true_acc(b)
             self.th_n, self.b_n = self.theta3, b
             self.t_n += h
         self.time = self.t_n
@@ -926,11 +939,12 @@ class MechanismDynamic(_Border, dynamics.GeneralizedAlphaSolver):
         return ok, its
 
     def snapshot(self):
-        return super().snapshot() + ((self.th_n, self.w_n, self.b_n, self.driver_work),)
+        return super().snapshot() + ((self.th_n, self.w_n, self.b_n, self.thdd_n,
+                                      self.driver_work, self._F_A),)
 
     def restore(self, snap) -> None:
         super().restore(snap[:-1])
-        self.th_n, self.w_n, self.b_n, self.driver_work = snap[-1]
+        self.th_n, self.w_n, self.b_n, self.thdd_n, self.driver_work, self._F_A = snap[-1]
         self.theta3, self.time = self.th_n, self.t_n
 
     def record(self) -> dict:
@@ -955,9 +969,9 @@ class MechanismDynamic(_Border, dynamics.GeneralizedAlphaSolver):
         exerts on the plate at t_n (summed over processes)."""
         from mpi4py import MPI
 
-        G, tmp = self._vecs[0], self._vecs[1]
-        self._static_residual(self.q_n, G)  # the alpha-state of x = q_n is q_n
-        self.M.mult(self.a_n, tmp)
+        G, tmp = self._vecs[4], self._vecs[5]
+        self._static_residual(self.q_n, G)  # the state is q_n (no alpha interpolation)
+        self.M.mult(self.acceleration, tmp)
         G.axpy(1.0, tmp)
         if self.C is not None:
             self.C.mult(self.v_n, tmp)
@@ -1054,12 +1068,9 @@ def analyse(setup, log=None, keep_states: bool = True):
     solver = MechanismDynamic(setup.model, setup.joints, params, program, rayleigh,
                               setup.newton_options, bc_dofs=setup.bc_dofs, kelvin_voigt=kv)
     solver.set_bc_values(static.bc_values)
-    n = len(solver.q_n.array)
-    for vec, val in ((solver.q_n, q0), (solver.v_n, v0), (solver.a_n, a0)):
-        vec.array[:] = val[:n]
-    solver.th_n, solver.w_n, solver.b_n = th0, w0, b0
-    solver.theta3, solver.t_n, solver.time = th0, t0, t0
-    solver.set_state_to(solver.q_n)
+    solver.t_n = t0
+    solver.set_initial(q0, v0, a0)
+    solver.set_initial_rocker(th0, w0, b0)
     names = list(setup.probes)
     zero = {name: np.zeros(3) for name in names}
     traj = dynamics.integrate(solver, dyn["t_end"], dyn["dt"], setup.probes, zero, log,

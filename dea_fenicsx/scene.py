@@ -589,6 +589,8 @@ def _check_consistency(data: dict, path: Path | None) -> Path | None:
                              f"{d['t_end'] - d['t_start']}")
         n_out = round((d["t_end"] - d["t_start"]) / d["dt"])
         e = data["esl"]
+        if data["scene"]["analysis"] != "optimize_dynamic":
+            e = {"steps": [], "weights": "uniform", "values": []}  # [esl] is not used
         for s_ in e["steps"]:
             if not isinstance(s_, int) or not 0 <= s_ <= n_out:
                 raise SceneError(f"esl.steps: expected output step indices in [0, {n_out}], "

@@ -51,18 +51,21 @@ def test_spin_condition_removes_the_only_singular_mode():
     assert lam_spin > 0
 
 
-def _dynamic_run(h, t_end=0.12):
+def _dynamic_run(h, t_end=0.03):
+    """From rest: the crank's smooth start (zero speed and acceleration at t = 0) makes
+    the static state at t = 0 a consistent initial condition."""
     setup = build(scene={"analysis": "dynamic"},
-                  dynamics={"rho_inf": 1.0, "dt": h, "t_end": t_end},
+                  dynamics={"rho_inf": 1.0, "dt": h, "t_start": 0.0, "t_end": t_end},
+                  mechanism={"ramp_time": 0.05, "crank_inertia": 0.0},
                   voltage={"program": "constant", "value": 12000.0})
     return dynamics.analyse(setup, keep_states=False)
 
 
 def test_dynamic_joints_exact_and_energy_balance():
-    """Trapezoidal generalized-alpha (rho_inf = 1), constant voltage: the change of kinetic
-    (plate, rocker, crank) plus electromechanical energy equals the work of the crank
-    drive, to an error that falls faster than h^2; the joints hold to 1e-10 m at every
-    output instant."""
+    """Trapezoidal rule (rho_inf = 1), constant voltage, the crank accelerating from rest:
+    the change of kinetic (plate, rocker, crank) plus electromechanical energy equals the
+    work of the crank drive, to an error that falls like h^2; the joints hold to 1e-10 m
+    at every output instant."""
     errors = []
     for h in (2e-3, 1e-3):
         _, traj, _ = _dynamic_run(h)
@@ -71,10 +74,10 @@ def test_dynamic_joints_exact_and_energy_balance():
         assert max(x["spin_residual"]) < 1e-12
         E = np.array(traj.kinetic) + np.array(traj.potential)
         W = np.array(x["driver_work"])
-        assert abs(W[-1]) > 1e-7  # the drive does work (J)
+        assert abs(W[-1]) > 1e-5  # the drive does work on plate and rocker (J)
         errors.append(np.max(np.abs(E - E[0] - W)) / np.max(np.abs(W)))
-    assert errors[1] < 1e-2, errors
-    assert errors[0] / errors[1] > 4.0, errors
+    assert errors[1] < 1e-4, errors  # measured 2.2e-5 of the driver work
+    assert errors[0] / errors[1] > 3.5, errors  # second order (measured ratio 4.03)
 
 
 @pytest.fixture(scope="module")

@@ -253,3 +253,30 @@ def test_actuated_coupler_follows_the_homogeneous_expansion():
 
 def l2_of(rssr):
     return rssr.l2
+
+
+def test_rigid_coupler_limit_in_dynamics():
+    """The same rigid limit through the dynamic machinery: a very stiff, massive-enough
+    plate coupler, a rocker with inertia, generalized-alpha over a whole crank revolution
+    (dt = 0.01 s) from the quasi-static start: the rocker angle follows the closed form
+    to 1e-6 rad and the joints hold to 1e-10 m at every step."""
+    from dea_fenicsx import dynamics, model as model_mod
+    from dea_fenicsx.multibody import MechanismDynamic, MechanismStatic, initial_state
+
+    m = _coupler(8, 4, model_mod.Material(1e9, 0.0, "logJ", rho=960.0))
+    joints = _joints(rocker_inertia=1e-6)
+    rssr = DEFAULT_RSSR
+    static = MechanismStatic(m, joints)
+    static.place(0.0, rssr.rocker_angle(rssr.crank_angle(0.0)))
+    program = dynamics.VoltageProgram("constant", 0.0)
+    q0, v0, a0, (th0, w0, b0) = initial_state(static, program, 0.0, [])
+    dyn = MechanismDynamic(m, joints, dynamics.AlphaParameters.from_rho(0.5), program)
+    dyn.set_initial(q0, v0, a0)
+    dyn.set_initial_rocker(th0, w0, b0)
+    traj = dynamics.integrate(dyn, 1.0, 0.01, keep_states=False)
+    exact = rssr.rocker_history(np.array(traj.t)).theta3
+    th3 = np.array(traj.extra["theta3"])
+    shift = 2 * np.pi * np.round((th3[0] - exact[0]) / (2 * np.pi))
+    assert np.max(np.abs(th3 - exact - shift)) < 1e-6, np.max(np.abs(th3 - exact - shift))
+    assert max(traj.extra["joint_residual_A"] + traj.extra["joint_residual_B"]) < 1e-10
+    assert traj.cuts == 0
