@@ -485,6 +485,35 @@ def program_from_scene(scene) -> VoltageProgram:
                           tuple(v["table_time"]), tuple(v["table_value"]))
 
 
+def initial_stages(solver, stages, program: VoltageProgram, t0: float, log=None) -> None:
+    """Run a scene's static stages on ``solver`` to the state a dynamic analysis starts
+    from at t0: the voltage stage ends at Phi(t0) (and is skipped if that is 0).
+
+    Raises:
+        RuntimeError: if a stage does not converge.
+    """
+    import dataclasses
+
+    for st in stages:
+        if st.name == "voltage":
+            if program(t0) == 0.0:
+                continue
+            st = dataclasses.replace(st, voltage=(0.0, program(t0)))
+        res = solvers.run_stage(solver, st, log=log)
+        if res.status != solvers.STATUS_OK:
+            raise RuntimeError(f"initial static stage '{st.name}' failed: {res.message}")
+
+
+def integrator_settings(dyn: dict):
+    """(AlphaParameters, Rayleigh (a_M, a_K), Kelvin-Voigt alpha_d) of a [dynamics] section."""
+    rayleigh = ((dyn["rayleigh_mass"], dyn["rayleigh_stiffness"])
+                if dyn["damping"] == "rayleigh" else (0.0, 0.0))
+    kv = dyn["kelvin_voigt"] if dyn["damping"] == "kelvin_voigt" else 0.0
+    params = (AlphaParameters.newmark() if dyn["integrator"] == "newmark"
+              else AlphaParameters.from_rho(dyn["rho_inf"]))
+    return params, rayleigh, kv
+
+
 def analyse(setup, log=None, keep_states: bool = True):
     """Dynamic analysis of a built scene: the static stages before the voltage (prestretch,
     loads; then the voltage Phi(t_start) if it is not zero), then generalized-alpha from
@@ -493,8 +522,6 @@ def analyse(setup, log=None, keep_states: bool = True):
     Returns (solver, trajectory, static_state) with probe displacements measured from the
     state at t_start.
     """
-    import dataclasses
-
     if getattr(setup, "joints", None) is not None:
         from . import multibody
         return multibody.analyse(setup, log, keep_states)
@@ -504,20 +531,9 @@ def analyse(setup, log=None, keep_states: bool = True):
     program = program_from_scene(sc)
     t_start = dyn["t_start"]
     static = solvers.NewtonSolver(setup.model, setup.bc_dofs, setup.newton_options)
-    for st in setup.stages:
-        if st.name == "voltage":
-            if program(t_start) == 0.0:
-                continue
-            st = dataclasses.replace(st, voltage=(0.0, program(t_start)))
-        res = solvers.run_stage(static, st, log=log)
-        if res.status != solvers.STATUS_OK:
-            raise RuntimeError(f"initial static stage '{st.name}' failed: {res.message}")
+    initial_stages(static, setup.stages, program, t_start, log)
     q0 = static.x.array.copy()
-    rayleigh = ((dyn["rayleigh_mass"], dyn["rayleigh_stiffness"])
-                if dyn["damping"] == "rayleigh" else (0.0, 0.0))
-    kv = dyn["kelvin_voigt"] if dyn["damping"] == "kelvin_voigt" else 0.0
-    params = (AlphaParameters.newmark() if dyn["integrator"] == "newmark"
-              else AlphaParameters.from_rho(dyn["rho_inf"]))
+    params, rayleigh, kv = integrator_settings(dyn)
     solver = GeneralizedAlphaSolver(setup.model, setup.bc_dofs, params, program, rayleigh,
                                     setup.newton_options, kelvin_voigt=kv)
     solver.set_bc_values(static.bc_values)

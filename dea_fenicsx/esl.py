@@ -174,13 +174,12 @@ def optimize_dynamic(setup, log=None, checkpoint=None, resume: bool = False):
         steps = list(e["steps"]) or list(range(1, len(traj.t)))
         cases = equivalent_static_loads(solver, traj, steps)
         obj = opt.objectives[0]
-        opt.set_load_cases(cases)  # (case times first: a mechanism's baselines need them)
         responses = []
-        for ci, c in enumerate(cases):
+        for c in cases:
             setup.space.q.x.array[:] = c.q
             setup.space.q.x.scatter_forward()
             setup.space.prolong()
-            responses.append(obj.value_and_gradient(setup.space, opt._baseline(ci))[0])
+            responses.append(obj.value_and_gradient(setup.space, opt._baseline(c.time))[0])
         w = time_step_weights(e["weights"], responses, e["values"] or None)
         for c, wi in zip(cases, w, strict=True):
             c.weight = float(wi)

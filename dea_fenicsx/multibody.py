@@ -252,6 +252,11 @@ class RSSR:
         th = np.asarray(theta3, dtype=float)[..., None]
         return np.array(self.B0) + self.l3 * (np.cos(th) * np.array(self.e3) + np.sin(th) * self.f3)
 
+    def crank_tip_derivative(self, theta1) -> np.ndarray:
+        """A'(θ1) = dA/dθ1 = l1 (−sin θ1 e1 + cos θ1 f1) [m/rad]; shape (..., 3)."""
+        th = np.asarray(theta1, dtype=float)[..., None]
+        return self.l1 * (-np.sin(th) * np.array(self.e1) + np.cos(th) * self.f1)
+
     def rocker_tangent(self, theta3) -> np.ndarray:
         """Unit tangent t3 = dB/dθ3 / l3 = −sin θ3 e3 + cos θ3 f3; shape (..., 3)."""
         th = np.asarray(theta3, dtype=float)[..., None]
@@ -323,9 +328,8 @@ class RSSR:
         With F = |B − A|² − l2²: dθ3/dθ1 = −F_θ1/F_θ3 = (u·A') / (u·B'), u = B − A,
         A' = dA/dθ1 = l1 (−sin θ1 e1 + cos θ1 f1), B' = dB/dθ3 = l3 t3.
         """
-        th1 = np.asarray(theta1, dtype=float)[..., None]
         u = self.rocker_tip(theta3) - self.crank_tip(theta1)
-        dA = self.l1 * (-np.sin(th1) * np.array(self.e1) + np.cos(th1) * self.f1)
+        dA = self.crank_tip_derivative(theta1)
         dB = self.l3 * self.rocker_tangent(theta3)
         return np.einsum("...i,...i->...", u, dA) / np.einsum("...i,...i->...", u, dB)
 
@@ -495,16 +499,34 @@ class _Border:
     and MUMPS's inertia of :math:`K_{ff}` give the inertia of the whole system.
     """
 
-    def _init_border(self, joints: Joints, space):
+    @staticmethod
+    def _joint_dof_sets(space, joints: Joints):
+        """(A rows, B rows, spin row): local Q indices of r at X_A and X_B (one array per
+        component) and of r_y.z at X_P; ValueError if a point is not a vertex."""
         from .model import point_dofs, vertex_at
 
-        self.joints, self.mech = joints, joints.rssr
         for p in (joints.point_A, joints.point_B, joints.point_P):
             if not vertex_at(space.mesh, p):
                 raise ValueError(f"the coupler mesh needs a vertex at {tuple(p)}")
-        self.dofs_A = [point_dofs(space, joints.point_A, "r", c) for c in range(3)]
-        self.dofs_B = [point_dofs(space, joints.point_B, "r", c) for c in range(3)]
-        self.dofs_spin = point_dofs(space, joints.point_P, "r_y", 2)
+        return ([point_dofs(space, joints.point_A, "r", c) for c in range(3)],
+                [point_dofs(space, joints.point_B, "r", c) for c in range(3)],
+                point_dofs(space, joints.point_P, "r_y", 2))
+
+    @staticmethod
+    def _dirichlet_dofs(sets, bc_dofs) -> np.ndarray:
+        """The 7 joint and spin DOFs and any further Dirichlet DOFs, as one int32 array."""
+        dofs_A, dofs_B, dofs_spin = sets
+        return np.concatenate([*dofs_A, *dofs_B, dofs_spin,
+                               np.asarray(bc_dofs, dtype=np.int32)]).astype(np.int32)
+
+    @staticmethod
+    def joint_dofs(space, joints: Joints) -> np.ndarray:
+        """The 7 plate DOFs the joints and the spin condition prescribe (local indices)."""
+        return _Border._dirichlet_dofs(_Border._joint_dof_sets(space, joints), ())
+
+    def _init_border(self, joints: Joints, sets):
+        self.joints, self.mech = joints, joints.rssr
+        self.dofs_A, self.dofs_B, self.dofs_spin = sets
         self.theta3 = 0.0
         self.time = 0.0
         self.extra_moment = 0.0  # an ESL moment on the rocker [N m]
@@ -512,15 +534,6 @@ class _Border:
         self.border_iterations = 0
         self._vecs = [self.R.duplicate() for _ in range(7)]
         self._border_data = None
-
-    @staticmethod
-    def joint_dofs(space, joints: Joints) -> np.ndarray:
-        """The 7 plate DOFs the joints and the spin condition prescribe (local indices)."""
-        from .model import point_dofs
-
-        return np.concatenate([point_dofs(space, joints.point_A, "r", c) for c in range(3)]
-                              + [point_dofs(space, joints.point_B, "r", c) for c in range(3)]
-                              + [point_dofs(space, joints.point_P, "r_y", 2)])
 
     # -- joint kinematics -------------------------------------------------------------------
     def _n_owned(self):
@@ -563,16 +576,9 @@ class _Border:
         (A(t_old), B(th_old)) to (A(t_new), B(th_new)), keeping the width direction
         horizontal: :math:`r \\to Rr + c`, gradients :math:`\\to R\\,r_{,i}` (strain-free)."""
         m = self.mech
-
-        def frame(A, B):
-            u = (B - A) / np.linalg.norm(B - A)
-            w = np.cross([0.0, 0.0, 1.0], u)
-            w /= np.linalg.norm(w)
-            return np.column_stack([u, w, np.cross(u, w)])
-
         A0, B0 = m.crank_tip(m.crank_angle(t_old)), m.rocker_tip(th_old)
         A1, B1 = m.crank_tip(m.crank_angle(t_new)), m.rocker_tip(th_new)
-        R = frame(A1, B1) @ frame(A0, B0).T
+        R = coupler_placement(A1, B1, m.l2)[0] @ coupler_placement(A0, B0, m.l2)[0].T
         c = A1 - R @ A0
         blocks = x.array.reshape(-1, 12)  # [r, r_x, r_y, r_z] per node
         for k in range(4):
@@ -602,16 +608,10 @@ class _Border:
         """Forces the crank and the rocker exert on the plate at A and B [N] (the plate
         residual at the joint rows: reactions at a converged state), each (3,), summed over
         processes."""
-        from mpi4py import MPI
-
         G = self._vecs[0]
         self._static_residual(self.x, G)
         self._add_residual_terms(self.x, G)
-        n, arr, out = self._n_owned(), G.array, np.zeros((2, 3))
-        for j, dofs in enumerate((self.dofs_A, self.dofs_B)):
-            for c in range(3):
-                out[j, c] = sum(arr[d] for d in dofs[c] if d < n)
-        return self.model.space.mesh.comm.allreduce(out, op=MPI.SUM)
+        return np.array([self._joint_sum(G, self.dofs_A), self._joint_sum(G, self.dofs_B)])
 
     def joint_residuals(self) -> tuple[float, float]:
         """|r(X_A) - A(theta1(t))| and |r(X_B) - B(theta3)| [m] of the current state."""
@@ -703,6 +703,16 @@ class _Border:
                 dth = (ca.dot(y1) - R_th) / self.schur
                 self.x.copy(x_old)
                 th_old, norm_old, best = th, norm, None
+
+                def trial(step):
+                    """State x_old - step (y1 + dth y2), theta_old + step dth; its residual."""
+                    x_old.copy(self.x)
+                    self.x.axpy(-step, y1)
+                    self.x.axpy(-step * dth, y2)
+                    th_new = th_old + step * dth
+                    self._set_joints(self.x, t, th_new)
+                    return (th_new, *self._border_residual(self.x, th_new))
+
                 # slope of the merit along the Newton step (energy: R . (dq, dth) < 0 when
                 # the bordered system is positive definite)
                 slope = -F.dot(y1) - dth * F.dot(y2) + R_th * dth
@@ -712,12 +722,7 @@ class _Border:
                 # worst the trial with the smallest |R|
                 for k_ls in range(6):
                     step = 0.5**k_ls
-                    x_old.copy(self.x)
-                    self.x.axpy(-step, y1)
-                    self.x.axpy(-step * dth, y2)
-                    th = th_old + step * dth
-                    self._set_joints(self.x, t, th)
-                    F, R_th, norm = self._border_residual(self.x, th)
+                    th, F, R_th, norm = trial(step)
                     if not math.isfinite(norm):
                         continue
                     if merit_old is not None and math.isfinite(merit_old):
@@ -730,13 +735,7 @@ class _Border:
                     if best is None or norm < best[1]:
                         best = (step, norm)
                 if best is not None and best[0] != step:  # redo the best trial
-                    step = best[0]
-                    x_old.copy(self.x)
-                    self.x.axpy(-step, y1)
-                    self.x.axpy(-step * dth, y2)
-                    th = th_old + step * dth
-                    self._set_joints(self.x, t, th)
-                    F, R_th, norm = self._border_residual(self.x, th)
+                    th, F, R_th, norm = trial(best[0])
         finally:
             for v in (y1, y2, x_old):
                 v.destroy()
@@ -810,10 +809,10 @@ class MechanismStatic(_Border, solvers.NewtonSolver):
     """
 
     def __init__(self, model, joints: Joints, options=None, bc_dofs=()):
-        bc = np.concatenate([_Border.joint_dofs(model.space, joints),
-                             np.asarray(bc_dofs, dtype=np.int32)]).astype(np.int32)
-        solvers.NewtonSolver.__init__(self, model, bc, options, prefix="dea_mech_static_")
-        self._init_border(joints, model.space)
+        sets = _Border._joint_dof_sets(model.space, joints)
+        solvers.NewtonSolver.__init__(self, model, _Border._dirichlet_dofs(sets, bc_dofs),
+                                      options, prefix="dea_mech_static_")
+        self._init_border(joints, sets)
         self._t_done = None  # time of the last converged solve
 
     def _merit(self, th) -> float:
@@ -872,12 +871,11 @@ class MechanismDynamic(_Border, dynamics.GeneralizedAlphaSolver):
 
     def __init__(self, model, joints: Joints, params, program, rayleigh=(0.0, 0.0),
                  options=None, bc_dofs=(), kelvin_voigt: float = 0.0):
-        bc = np.concatenate([_Border.joint_dofs(model.space, joints),
-                             np.asarray(bc_dofs, dtype=np.int32)]).astype(np.int32)
-        dynamics.GeneralizedAlphaSolver.__init__(self, model, bc, params, program, rayleigh,
-                                                 options, kelvin_voigt=kelvin_voigt,
-                                                 scheme="arnold_bruls")
-        self._init_border(joints, model.space)
+        sets = _Border._joint_dof_sets(model.space, joints)
+        dynamics.GeneralizedAlphaSolver.__init__(
+            self, model, _Border._dirichlet_dofs(sets, bc_dofs), params, program, rayleigh,
+            options, kelvin_voigt=kelvin_voigt, scheme="arnold_bruls")
+        self._init_border(joints, sets)
         self.th_n = self.w_n = self.b_n = self.thdd_n = 0.0
         self.driver_work = 0.0  # accumulated work of the crank drive [J]
         self._F_A = None  # crank force at t_n (trapezoidal driver work)
@@ -967,8 +965,6 @@ class MechanismDynamic(_Border, dynamics.GeneralizedAlphaSolver):
     def crank_force(self) -> np.ndarray:
         """:math:`F_A = (f_{int}(q_n) - f_{ext} + M a_n + C v_n)_A` [N]: the force the crank
         exerts on the plate at t_n (summed over processes)."""
-        from mpi4py import MPI
-
         G, tmp = self._vecs[4], self._vecs[5]
         self._static_residual(self.q_n, G)  # the state is q_n (no alpha interpolation)
         self.M.mult(self.acceleration, tmp)
@@ -976,17 +972,16 @@ class MechanismDynamic(_Border, dynamics.GeneralizedAlphaSolver):
         if self.C is not None:
             self.C.mult(self.v_n, tmp)
             G.axpy(1.0, tmp)
-        n, arr = self._n_owned(), G.array
-        F = np.array([sum(arr[d] for d in self.dofs_A[c] if d < n) for c in range(3)])
+        F = self._joint_sum(G, self.dofs_A)
         self.set_state_to(self.q_n)
-        return self.model.space.mesh.comm.allreduce(F, op=MPI.SUM)
+        return F
 
     def crank_torque(self) -> float:
         """Driver torque at t_n [N m]: :math:`\\tau = J_1\\ddot\\theta_1 + A'(\\theta_1)\\cdot F_A`
         (:meth:`crank_force`)."""
         F = self.crank_force()
-        th1, m = self.mech.crank_angle(self.t_n), self.mech
-        dA = m.l1 * (-math.sin(th1) * np.array(m.e1) + math.cos(th1) * m.f1)
+        m = self.mech
+        dA = m.crank_tip_derivative(m.crank_angle(self.t_n))
         eps = 1e-6
         acc1 = (m.crank_rate(self.t_n + eps) - m.crank_rate(self.t_n - eps)) / (2 * eps)
         return float(self.joints.crank_inertia * acc1 + dA @ F)
@@ -1014,17 +1009,8 @@ def initial_state(static: MechanismStatic, program, t0: float, stages, log=None,
     :math:`\\theta_3`).  Starting on the quasi-static path keeps the start-up transient
     small.  Returns ``(q0, v0, a0, (th0, w0, b0))`` as local arrays / floats.
     """
-    import dataclasses
-
     model = static.model
-    for st in stages:
-        if st.name == "voltage":
-            if program(t0) == 0.0:
-                continue
-            st = dataclasses.replace(st, voltage=(0.0, program(t0)))
-        res = solvers.run_stage(static, st, log=log)
-        if res.status != solvers.STATUS_OK:
-            raise RuntimeError(f"initial static stage '{st.name}' failed: {res.message}")
+    dynamics.initial_stages(static, stages, program, t0, log)
     q0, th0 = static.x.array.copy(), static.theta3
     sols = []
     for t in (t0 - delta, t0 + delta):
@@ -1060,11 +1046,7 @@ def analyse(setup, log=None, keep_states: bool = True):
     t0 = dyn["t_start"]
     static = static_solver(setup)
     q0, v0, a0, (th0, w0, b0) = initial_state(static, program, t0, setup.stages, log)
-    rayleigh = ((dyn["rayleigh_mass"], dyn["rayleigh_stiffness"])
-                if dyn["damping"] == "rayleigh" else (0.0, 0.0))
-    kv = dyn["kelvin_voigt"] if dyn["damping"] == "kelvin_voigt" else 0.0
-    params = (dynamics.AlphaParameters.newmark() if dyn["integrator"] == "newmark"
-              else dynamics.AlphaParameters.from_rho(dyn["rho_inf"]))
+    params, rayleigh, kv = dynamics.integrator_settings(dyn)
     solver = MechanismDynamic(setup.model, setup.joints, params, program, rayleigh,
                               setup.newton_options, bc_dofs=setup.bc_dofs, kelvin_voigt=kv)
     solver.set_bc_values(static.bc_values)

@@ -260,7 +260,8 @@ class Optimizer:
             t0 = time.perf_counter()
             its_c = self.solve_state(c)
             t1 = time.perf_counter()
-            Jc, dJdq = obj.value_and_gradient(self.setup.space, self._baseline(c))
+            Jc, dJdq = obj.value_and_gradient(self.setup.space,
+                                               self._baseline(self.case_times[c]))
             # a solve that needed no iteration left no factorization of this state
             self.sens.adjoint(self.solver, dJdq, refactor=its_c == 0)
             J += weight * Jc
@@ -276,14 +277,14 @@ class Optimizer:
         return {"J": J, "dJ": self._chain(dJdphi), "V": vf, "dV": self._chain(dV),
                 "density": density, "its": its, "t_solve": t_solve, "t_adjoint": t_adj}
 
-    def _baseline(self, case: int = 0):
+    def _baseline(self, time: float | None = None):
         """Reference position of the objective points at the start of actuation (for a
-        mechanism: on the rigid linkage at the case's time, a design-independent offset)."""
+        mechanism's load case at ``time``: on the rigid linkage then, a design-independent
+        offset)."""
         obj = self.objectives[0]
-        if self.setup.joints is not None and self.case_times[case] is not None:
+        if self.setup.joints is not None and time is not None:
             from . import multibody
-            return multibody.rigid_positions(self.setup.joints, np.array(obj.points),
-                                             self.case_times[case])
+            return multibody.rigid_positions(self.setup.joints, np.array(obj.points), time)
         lam3 = np.array([self.setup.scale, self.setup.scale, 0.0])
         return np.array([lam3 * np.array([p[0], p[1], 0.0]) for p in obj.points])
 

@@ -51,6 +51,17 @@ def cli(*args, env=None, code=None):
     return proc
 
 
+def mpi_cli(*args, code=None):
+    """``dea-fenicsx`` on 2 MPI ranks (the venv's mpiexec)."""
+    mpiexec = Path(sys.executable).parent / "mpiexec"
+    proc = subprocess.run([str(mpiexec), "-n", "2", sys.executable, "-m", "dea_fenicsx.cli",
+                           *map(str, args)], capture_output=True, text=True, cwd=ROOT,
+                          timeout=600, env={**os.environ, "CI": "true"})
+    if code is not None:
+        assert proc.returncode == code, proc.stdout + proc.stderr
+    return proc
+
+
 def _strict_json(path: Path) -> dict:
     def reject(c):
         raise ValueError(f"non-finite number {c} in {path}")
@@ -169,11 +180,7 @@ def test_two_processes_agree_with_one(tmp_path):
     raw["output"] = {"figures": [], "fields": True}
     sc = _write_scene(tmp_path / "p.toml", raw)
     cli("run", sc, "--out", tmp_path / "serial", code=0)
-    mpiexec = Path(sys.executable).parent / "mpiexec"
-    proc = subprocess.run([str(mpiexec), "-n", "2", sys.executable, "-m", "dea_fenicsx.cli", "run",
-                           str(sc), "--out", str(tmp_path / "mpi")], capture_output=True,
-                          text=True, cwd=ROOT, timeout=600, env={**os.environ, "CI": "true"})
-    assert proc.returncode == 0, proc.stdout + proc.stderr
+    mpi_cli("run", sc, "--out", tmp_path / "mpi", code=0)
     proc = cli("crosscheck", tmp_path / "serial", tmp_path / "mpi", "--rtol", "1e-10", code=0)
     assert "field.displacement" in proc.stdout
 
@@ -237,11 +244,7 @@ def test_mechanism_static_mpi_matches_serial(tmp_path):
     raw["output"] = {"figures": [], "fields": True}
     sc = _write_scene(tmp_path / "m.toml", raw)
     cli("run", sc, "--out", tmp_path / "serial", code=0)
-    mpiexec = Path(sys.executable).parent / "mpiexec"
-    proc = subprocess.run([str(mpiexec), "-n", "2", sys.executable, "-m", "dea_fenicsx.cli", "run",
-                           str(sc), "--out", str(tmp_path / "mpi")], capture_output=True,
-                          text=True, cwd=ROOT, timeout=600, env={**os.environ, "CI": "true"})
-    assert proc.returncode == 0, proc.stdout + proc.stderr
+    mpi_cli("run", sc, "--out", tmp_path / "mpi", code=0)
     a, b = (_strict_json(tmp_path / d / "results.json")["mechanism"] for d in ("serial", "mpi"))
     assert abs(a["theta3"] - b["theta3"]) < 1e-10 and b["joint_residual_B"] < 1e-10
     cli("crosscheck", tmp_path / "serial", tmp_path / "mpi", "--rtol", "1e-8", code=0)
