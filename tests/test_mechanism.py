@@ -82,10 +82,9 @@ def test_dynamic_joints_exact_and_energy_balance():
     assert errors[0] / errors[1] > 3.5, errors  # second order (measured ratio 4.03)
 
 
-@pytest.fixture(scope="module")
-def esl_setup():
+def _esl_setup(newton_kind: str):
     setup = build(esl={"steps": [1, 2, 3], "weights": "uniform", "values": []},
-                  dynamics={"t_end": 0.16})
+                  dynamics={"t_end": 0.16}, solver={"newton": newton_kind})
     opt = optimizer.Optimizer(setup)
     opt.set_design(opt.alpha)
     solver, traj, _ = problem.analyse_dynamics(setup, keep_states=True)
@@ -94,6 +93,19 @@ def esl_setup():
         c.weight = 1.0 / 3
     opt.set_load_cases(cases)
     return setup, opt, traj, cases
+
+
+@pytest.fixture(scope="module")
+def esl_setup():
+    """The ESL problems of the mechanism, solved with the default kept factorization."""
+    return _esl_setup("reuse")
+
+
+@pytest.fixture(scope="module")
+def esl_setup_full():
+    """The same with a factorization per Newton iteration: states to round-off (the
+    Taylor test's smallest remainders, 1e-11 m, lie below a tolerance-level state error)."""
+    return _esl_setup("full")
 
 
 def test_esl_static_problems_return_the_dynamic_state(esl_setup):
@@ -115,10 +127,10 @@ def test_esl_static_problems_return_the_dynamic_state(esl_setup):
         case.q, case.theta3 = c.q.copy(), c.theta3
 
 
-def test_mechanism_gradient_taylor_second_order(esl_setup):
+def test_mechanism_gradient_taylor_second_order(esl_setup_full):
     """|J(a + h da) - J(a) - h dJ.da| falls like h^2 for the grey-weighted Z-displacement
     of P over ESL cases of the mechanism: the adjoint of the bordered system is right."""
-    _, opt, _, _ = esl_setup
+    _, opt, _, _ = esl_setup_full
     rng = np.random.default_rng(3)
     alpha = opt.alpha0 + 0.02 * np.abs(opt.alpha0).max() * rng.uniform(-1, 1, opt.alpha0.shape)
     ev = opt.evaluate(alpha)
@@ -129,6 +141,18 @@ def test_mechanism_gradient_taylor_second_order(esl_setup):
     assert abs(ev["dJ"] @ da) > 1e3 * rem[-1], (ev["dJ"] @ da, rem)
     rates = np.log2(np.array(rem[:-1]) / np.array(rem[1:]))
     assert np.all(rates > 1.8), (rem, rates)
+
+
+def test_mechanism_gradient_with_a_kept_factorization(esl_setup, esl_setup_full):
+    """The bordered adjoint by GMRES with the kept factorization (matrix-free border
+    vectors) gives the exact gradient to 1e-6 and the same objective to 1e-9."""
+    evs = []
+    for _, opt, _, _ in (esl_setup, esl_setup_full):
+        shift = 0.01 * np.abs(opt.alpha0).max()  # a design other than the analysed one
+        evs.append(opt.evaluate(opt.alpha0 + shift))
+    (re, full) = evs
+    assert re["J"] == pytest.approx(full["J"], rel=1e-9)
+    assert np.linalg.norm(re["dJ"] - full["dJ"]) <= 1e-6 * np.linalg.norm(full["dJ"])
 
 
 @pytest.mark.parametrize(("change", "message"), [

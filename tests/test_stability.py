@@ -129,15 +129,20 @@ def test_100_steps_stop_at_the_limit_point_like_10_and_20(tmp_path):
         assert abs(other["last_converged_voltage"] - v100) <= resolution(steps)
     assert V_C * (1 - 2e-5) < v100 <= V_C * (1 + 1e-9), (v100, V_C)
 
-    # the last accepted state, in process: det F > 0, the inertia of the start
-    setup, out = solve(film(100))
-    last = out.stage_results[-1]
-    assert out.status == EMI and last.last_voltage == v100
-    assert last.negative_eigenvalues == 0 and last.steps[-1].negative_eigenvalues == 0
-    assert last.steps[-1].min_J > 0 and setup.model.min_jacobian() == pytest.approx(
-        last.steps[-1].min_J, rel=1e-12)
-    assert last.rejected >= 1  # the jump onto the inverted film was seen and rejected
-    assert "limit point" in out.message
+    # the last accepted state, in process: det F > 0, the inertia of the start; with a
+    # factorization per Newton iteration ('full') a step jumps onto the inverted film and
+    # is rejected by the acceptance test; the Newton-Krylov steps of 'reuse' (the
+    # default, v100) fail to converge there instead: the same stop either way
+    for kind in ("full", "reuse"):
+        setup, out = solve({**film(100), "solver": {"newton": kind}})
+        last = out.stage_results[-1]
+        assert out.status == EMI and abs(last.last_voltage - v100) <= resolution(100)
+        assert last.negative_eigenvalues == 0 and last.steps[-1].negative_eigenvalues == 0
+        assert last.steps[-1].min_J > 0 and setup.model.min_jacobian() == pytest.approx(
+            last.steps[-1].min_J, rel=1e-12)
+        if kind == "full":
+            assert last.rejected >= 1  # the jump onto the inverted film, seen and rejected
+        assert "limit point" in out.message
 
 
 @pytest.mark.parametrize("steps", [7, 10, 20, 50, 100, 200])
@@ -154,8 +159,10 @@ def test_step_count_sweep_stops_at_the_limit_point(steps):
 
 def test_reference_solver_same_status_and_voltage(tmp_path):
     """The reference solver's own acceptance test (det F, the inertia of its sparse
-    symmetric factorization) gives the same status, stopping voltage and step sequence."""
-    raw = film(100, divisions=2)
+    symmetric factorization) gives the same status, stopping voltage and step sequence
+    (as the FEniCSx path with the same algorithm, a factorization per Newton iteration:
+    the Newton-Krylov default cuts its steps near the limit point differently)."""
+    raw = {**film(100, divisions=2), "solver": {"newton": "full"}}
     code_r, ref, err_r = run_cli(raw, tmp_path / "ref", "--solver", "reference")
     code_f, fx, err_f = run_cli(raw, tmp_path / "fx")
     assert code_r == code_f == 3, err_r + err_f

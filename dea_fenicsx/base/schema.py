@@ -343,6 +343,13 @@ SECTIONS: dict[str, list[Key]] = {
         Key("max_cuts", (int,), 14, "-",
             f"Consecutive step halvings before the stage stops, 0 to {MAX_CUTS}.",
             check=_int_range(0, MAX_CUTS)),
+        Key("newton", (str,), "reuse", "-",
+            "Newton's linear solves: 'reuse' = GMRES on the current tangent (matrix-free) "
+            "preconditioned by a kept MUMPS factorization, factorized anew when the "
+            "Krylov cost of a problem exceeds the running average of its cycle (load "
+            "steps, designs, ESL cases, time steps; the mechanism always uses 'full'); "
+            "'full' = a factorization per Newton iteration (PETSc SNES).",
+            choices=("reuse", "full")),
     ],
     "optimization": [
         Key("objective", (str,), "probe_displacement", "-",
@@ -369,8 +376,18 @@ SECTIONS: dict[str, list[Key]] = {
             choices=("hamilton_jacobi", "mma")),
         Key("max_iterations", (int,), 150, "-", "Optimization iterations, 1 to 100000.",
             check=_int_range(1, 100_000)),
-        Key("step", _num, 0.5, "-", "HJ: time step tau in units of the knot spacing (CFL).",
+        Key("step", _num, 0.5, "-", "HJ: initial time step tau in units of the knot spacing "
+            "(halved on a setback, grown after a success up to max_step).",
             check=_positive),
+        Key("step_growth", _num, 1.25, "-",
+            "HJ: factor by which the step grows after an iteration that improved the "
+            "objective (up to max_step; it is halved after one that made a feasible design "
+            "worse); 1 = never grows back.", check=lambda v: None if v >= 1 else ">= 1"),
+        Key("max_step", _num, 1.0, "-",
+            "HJ: the largest step the growth may reach, in knot spacings: by default 1, "
+            "the explicit scheme's CFL limit |V_n| dt <= h_knots for the normalised work "
+            "velocity |V_n| <= 1 (the volume multiplier adds to it, and a step that makes "
+            "the design worse is halved); -1 = 'step' (no growth beyond the initial step)."),
         Key("volume_step", _num, 0.02, "-",
             "HJ: largest change of the electrode fraction per iteration.", check=_positive),
         Key("mma_move", _num, 0.1, "-", "MMA: move limit (fraction of the variable range).",
@@ -382,6 +399,16 @@ SECTIONS: dict[str, list[Key]] = {
             check=_int_range(1, 100_000)),
         Key("volume_tolerance", _num, 1e-3, "-", "Allowed excess of the electrode fraction.",
             check=_positive),
+        Key("state_tolerance", _num, 1e-8, "-",
+            "Relative accuracy eps of the objective that each state solve must reach: it "
+            "stops once the dual-weighted residual |lambda^T R| (the last design's adjoint "
+            "lambda: a first-order estimate of the objective's error) is below eps |J| and "
+            "the residual below 1e3 times the solver's tolerance; 0 = always the solver's "
+            "tolerance (solver.newton = 'reuse' only).", check=_nonneg),
+        Key("predictor", (bool,), True, "-",
+            "Start each state solve with the first-order change of the state for the "
+            "design change, dq = -K^-1 dR/dphi dphi (one back-solve with the kept "
+            "factorization; solver.newton = 'reuse' only)."),
     ],
     "levelset": [
         Key("knots", (list,), [20, 20], "-",

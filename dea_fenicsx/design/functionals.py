@@ -115,7 +115,8 @@ class Sensitivity:
         vec.destroy()
         return out
 
-    def adjoint(self, solver, dJdq: np.ndarray, refactor: bool = False) -> None:
+    def adjoint(self, solver, dJdq: np.ndarray, refactor: bool = False,
+                guess: np.ndarray | None = None) -> None:
         """Solve the adjoint system with the solver's factorization (``solver.adjoint_solve``:
         :math:`K\\lambda = \\partial J/\\partial q` for a plate, the bordered system of
         plate and rocker angle for a mechanism, :class:`mechanism.MechanismStatic`).
@@ -123,11 +124,14 @@ class Sensitivity:
         The last Newton iteration factorized the tangent one update before the converged
         state; at quadratic convergence that differs from the converged tangent by far
         less than the gradient's own accuracy.  ``refactor=True`` assembles and factorizes
-        the tangent at the converged state first (one extra factorization).
+        the tangent at the converged state first (one extra factorization).  ``guess``:
+        an initial guess for an iterative adjoint solve (a kept factorization).
         """
         space = self.model.space
         n_owned = len(solver.x.array)
-        self.lam.x.array[:n_owned] = solver.adjoint_solve(dJdq, refactor)[:n_owned]
+        lam = (solver.adjoint_solve(dJdq, refactor) if guess is None
+               else solver.adjoint_solve(dJdq, refactor, guess=guess))
+        self.lam.x.array[:n_owned] = lam[:n_owned]
         self.lam.x.scatter_forward()
         if space.T is not None:
             space.T.mult(self.lam.x.petsc_vec, self.lam_b.x.petsc_vec)

@@ -39,7 +39,7 @@ import numpy as np
 from dea_fenicsx.base import interrupt, levelset
 from dea_fenicsx.base.checkpoint import CheckpointMismatch, differences, fingerprint
 from dea_fenicsx.base.scene import SceneError, domain_box
-from dea_fenicsx.design import functionals, statemaps
+from dea_fenicsx.design import functionals, statemaps, volume
 from dea_fenicsx.physics.forms import vertex_at
 
 LOG = logging.getLogger(__name__)  # progress at INFO (the CLI shows it, rank 0)
@@ -57,6 +57,7 @@ class History:
     t_solve: list = field(default_factory=list)
     t_adjoint: list = field(default_factory=list)
     t_update: list = field(default_factory=list)
+    state_error: list = field(default_factory=list)  # |lambda^T R|: the objective's error
 
 
 class Optimizer:
@@ -91,6 +92,8 @@ class Optimizer:
         self.n_owned = V.dofmap.index_map.size_local
         self.vertices = V.tabulate_dof_coordinates()[: self.n_owned, :2] * lam  # frame coords
         self.E = self.rbf.basis(self.vertices)
+        self._E_local = None  # the RBF matrix at all local level-set DOFs (the update's)
+        self._areas = None  # volume.AreaQuadrature of the volume bisection
         all_vertices = self.comm.allgather(self.vertices)
         self.all_vertices = np.concatenate(all_vertices)
         self.area = setup.plate_mesh.area() * lam**2
@@ -160,13 +163,15 @@ class Optimizer:
         density (one state and one adjoint solve per load case)."""
         self.set_design(alpha)
         states, obj = self.states, self.objective
-        J, dJdphi, density, its, t_solve, t_adj = 0.0, 0.0, 0.0, 0, 0.0, 0.0
+        J, dJdphi, density, its, t_solve, t_adj, err = 0.0, 0.0, 0.0, 0, 0.0, 0.0, 0.0
         for case in states.cases:
             t0 = time.perf_counter()
             its_c = states.forward_solve(case)
             t1 = time.perf_counter()
             Jc, dJdq = obj.value_and_gradient(states.space, states.baseline(obj.points, case.time))
             states.adjoint_solve(dJdq)
+            err += case.weight * states.state_error()
+            self._tie_tolerance(case, Jc)
             J += case.weight * Jc
             dJdphi = dJdphi + case.weight * states.pullback()
             density = density + case.weight * states.work_density()
@@ -178,21 +183,58 @@ class Optimizer:
         dV = states.volume_gradient() * self.setup.scale**2 / self.area
         t_adj += time.perf_counter() - t2
         return {"J": J, "dJ": self._chain(dJdphi), "V": vf, "dV": self._chain(dV),
-                "density": density, "its": its, "t_solve": t_solve, "t_adjoint": t_adj}
+                "density": density, "its": its, "t_solve": t_solve, "t_adjoint": t_adj,
+                "state_error": err}
+
+    def _tie_tolerance(self, case, Jc: float) -> None:
+        """How accurately the case's next state must be solved, from what the objective
+        needs: its state solve may stop once the dual-weighted residual
+        :math:`|\\lambda^T R|` (with this design's adjoint, a first-order estimate of the
+        objective's error) is below :math:`\\epsilon_J J_s`, :math:`\\epsilon_J` =
+        ``state_tolerance`` and :math:`J_s` the largest :math:`|J_c|` so far."""
+        eps = self.settings.state_tolerance
+        self._J_scale = max(getattr(self, "_J_scale", 0.0), abs(Jc))
+        case.goal = eps * self._J_scale if eps > 0 and self._J_scale > 0 else None
 
     # -- updates -----------------------------------------------------------------------
-    def _hj_update(self, ev) -> tuple[np.ndarray, float, float]:
-        from scipy.interpolate import LinearNDInterpolator, NearestNDInterpolator
+    def _vertex_to_knots(self):
+        """The sparse linear map from vertex values to knot values: piecewise-linear
+        interpolation on the Delaunay triangulation of the vertices (barycentric
+        weights), the nearest vertex for a knot outside it.  Built once (the vertices
+        and knots never move)."""
+        if getattr(self, "_to_knots", None) is None:
+            import scipy.sparse as sps
+            from scipy.spatial import Delaunay, cKDTree
 
+            pts, knots = self.all_vertices, self.rbf.knots
+            tri = Delaunay(pts)
+            simplex = tri.find_simplex(knots)
+            rows, cols, vals = [], [], []
+            inside = np.flatnonzero(simplex >= 0)
+            T = tri.transform[simplex[inside]]
+            b = np.einsum("kij,kj->ki", T[:, :2], knots[inside] - T[:, 2])
+            bary = np.column_stack([b, 1.0 - b.sum(axis=1)])
+            verts = tri.simplices[simplex[inside]]
+            rows.append(np.repeat(inside, 3))
+            cols.append(verts.ravel())
+            vals.append(bary.ravel())
+            outside = np.flatnonzero(simplex < 0)
+            if len(outside):
+                _, nearest = cKDTree(pts).query(knots[outside])
+                rows.append(outside)
+                cols.append(nearest)
+                vals.append(np.ones(len(outside)))
+            self._to_knots = sps.csr_matrix(
+                (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                shape=(len(knots), len(pts)))
+        return self._to_knots
+
+    def _hj_update(self, ev) -> tuple[np.ndarray, float, float]:
         o = self.settings
         sign = 1.0 if o.maximize else -1.0
         e = self._gather_vertex(ev["density"])
         vn_vertex = -sign * e / max(np.abs(e).max(), 1e-300)
-        knots = self.rbf.knots
-        vn = LinearNDInterpolator(self.all_vertices, vn_vertex)(knots)
-        far = np.isnan(vn)
-        if far.any():
-            vn[far] = NearestNDInterpolator(self.all_vertices, vn_vertex)(knots[far])
+        vn = self._vertex_to_knots() @ vn_vertex
         a = self.rbf.hamilton_jacobi_rate(self.alpha, vn)
         b = self.rbf.hamilton_jacobi_rate(self.alpha, np.ones_like(vn))
         prev = self.history.objective
@@ -201,6 +243,10 @@ class Optimizer:
             # the last step made a feasible design worse: halve the step (damps the
             # two-design limit cycles a fixed-step HJ update falls into near an optimum)
             self.tau = max(0.5 * self.tau, 1e-3 * o.step)
+        elif prev and (ev["J"] - prev[-1]) * sign > 0:
+            # a success lets the step grow back towards the scene's (a step halved in a
+            # transient must not creep for the rest of the run)
+            self.tau = min(o.step_growth * self.tau, o.max_step if o.max_step > 0 else o.step)
         dt = self.tau * self.rbf.spacing
         target = o.volume_fraction
         if target <= 0:
@@ -208,16 +254,24 @@ class Optimizer:
         vf = ev["V"]
         goal = min(max(target, vf - o.volume_step), vf + o.volume_step)
 
-        def volume(ell):
-            self.set_design(self.alpha + dt * (a - ell * b))
-            return self.volume_fraction()
+        if self._areas is None:
+            V = self.setup.model.V_phi
+            self._E_local = self.rbf.basis(V.tabulate_dof_coordinates()[:, :2] * self.setup.scale)
+            self._areas = volume.AreaQuadrature(self.setup.model)
+        # the level set is linear in ell: phi(ell) = phi_a - ell phi_b at the local DOFs
+        phi_a = self._E_local @ (self.alpha + dt * a)
+        phi_b = self._E_local @ (dt * b)
+        to_fraction = self.setup.scale**2 / self.area
+
+        def fraction(ell):
+            return self._areas.area(phi_a - ell * phi_b) * to_fraction
 
         lo, hi = -2.0, 2.0
-        if volume(0.0) <= goal and vf <= target:
+        if fraction(0.0) <= goal and vf <= target:
             return self.alpha + dt * a, dt, 0.0
         for _ in range(60):
             mid = 0.5 * (lo + hi)
-            if volume(mid) > goal:
+            if fraction(mid) > goal:
                 lo = mid
             else:
                 hi = mid
@@ -274,6 +328,7 @@ class Optimizer:
         the fingerprint of the problem (:mod:`checkpoint`) that :meth:`load` checks."""
 
         data = {"alpha": self.alpha, "iteration": self.iteration, "tau": self.tau,
+                "J_scale": getattr(self, "_J_scale", 0.0),
                 "history": json.dumps(self.history.__dict__),
                 "fingerprint": json.dumps(fingerprint(self.setup, self.comm.size))}
         if getattr(self, "alpha_evaluated", None) is not None:
@@ -318,6 +373,8 @@ class Optimizer:
                 + "; ".join(problems))
         self.alpha, self.iteration = d["alpha"], int(d["iteration"])
         self.tau = float(d["tau"])
+        if "J_scale" in d:
+            self._J_scale = float(d["J_scale"])
         self.history = History(**json.loads(str(d["history"])))
         if "alpha_evaluated" in d:
             self.alpha_evaluated = d["alpha_evaluated"]
@@ -376,7 +433,7 @@ class Optimizer:
             for k, v in (("objective", ev["J"]), ("volume_fraction", ev["V"]), ("step", step),
                          ("multiplier", ell), ("newton_iterations", ev["its"]),
                          ("t_solve", ev["t_solve"]), ("t_adjoint", ev["t_adjoint"]),
-                         ("t_update", t_upd)):
+                         ("t_update", t_upd), ("state_error", ev["state_error"])):
                 getattr(h, k).append(float(v))
             LOG.info(f"iteration {self.iteration:4d}  J = {ev['J']:.6e}  "
                      f"volume = {ev['V']:.4f}  Newton its = {ev['its']:3d}  "

@@ -47,6 +47,11 @@ from dea_fenicsx.solve import mechanism, newton, problem
 
 LOG = logging.getLogger(__name__)  # progress at INFO (the CLI shows it, rank 0)
 
+# A state solve stopped by its objective's error (LoadCase.goal) keeps its residual below
+# this many times the solver's own tolerance (bounding the state's, hence the gradient's,
+# error; the measured effect on the gradient is in tests/test_reuse.py).
+GOAL_RESIDUAL = 1e3
+
 
 @dataclass
 class LoadCase:
@@ -71,6 +76,9 @@ class LoadCase:
     phi: np.ndarray | None = None
     step: int | None = None
     integrator_mismatch: float = 0.0
+    atol: float | None = None  # residual tolerance of its state solves [N]; None: the solver's
+    lam: np.ndarray | None = None  # its last adjoint (owned part): the next one's initial guess
+    goal: float | None = None  # |lam^T R| [units of J] a state solve may stop at (None: atol)
 
 
 class StateMap:
@@ -113,6 +121,28 @@ class StateMap:
     def case_index(self, case: LoadCase) -> int:
         return next(i for i, c in enumerate(self.cases) if c is case)
 
+    def _activate(self, case: LoadCase) -> None:
+        """Make the kept factorization of ``case`` the solver's (one per load case
+        index: the cases are different problems -- other times, loads, crank angles --
+        and each case's design sequence is what the factorization serves; ESL cases
+        replaced by the next outer iteration's keep their index's factorization)."""
+        solver = self.solver
+        if not solver.reusing:
+            return
+        solver.reuse = self._reuse_at(self.case_index(case))
+
+    def _reuse_at(self, i: int):
+        """The kept factorization of load case index ``i`` (made on first use)."""
+        from dea_fenicsx.solve.reuse import FactorReuse
+
+        solver = self.solver
+        reuses = self.__dict__.setdefault("_reuses", {})
+        if i not in reuses:
+            first = solver.enable_reuse()
+            reuses[i] = (first if not reuses else
+                         FactorReuse(solver, first.options, prefix=f"dea_reuse{i}_"))
+        return reuses[i]
+
     # -- the verbs --------------------------------------------------------------------------
     def forward_solve(self, case: LoadCase) -> int:
         """Solve ``case`` for the current design; returns the Newton iterations."""
@@ -120,11 +150,56 @@ class StateMap:
 
     def adjoint_solve(self, dJdq: np.ndarray) -> None:
         """The adjoint of the last forward solve, :math:`K\\lambda = \\partial J/\\partial q`
-        (the last factorization; the state's own if the solve needed no iteration)."""
+        (the last factorization; the state's own if the solve needed no iteration; with a
+        kept factorization GMRES on the converged tangent, whose Ritz values are the last
+        check of the state's stability: see :meth:`_check_reused_inertia`)."""
         if self._its is None:
             raise RuntimeError("adjoint_solve before a forward_solve")
         # a solve that needed no iteration left no factorization of this state
-        self.sens.adjoint(self.solver, dJdq, refactor=self._its == 0)
+        case = self._case
+        if self.solver.reuse is None:
+            self.sens.adjoint(self.solver, dJdq, refactor=self._its == 0)
+            return
+        n = len(self.solver.x.array)
+        self.sens.adjoint(self.solver, dJdq, guess=case.lam)
+        case.lam = self.sens.lam.x.array[:n].copy()
+        self.solver.reuse.end_problem()
+        if not self._check_reused_inertia():
+            raise RuntimeError("the state of this design is unstable (the negative pivots "
+                               "of its tangent differ from the staged solve's)")
+
+    def adjoint_norm(self) -> float:
+        """:math:`\\|\\lambda\\|_2` of the last adjoint solve."""
+        import math
+
+        n = len(self.solver.x.array)
+        local = float(np.dot(self.sens.lam.x.array[:n], self.sens.lam.x.array[:n]))
+        return math.sqrt(self.setup.mesh.comm.allreduce(local))
+
+    def state_error(self) -> float:
+        """The adjoint-weighted residual :math:`|\\lambda^T R(q)|` of the last state and
+        adjoint solves: the first-order error of the objective due to the state's residual
+        (the dual-weighted residual estimate; the Dirichlet rows excluded)."""
+        solver = self.solver
+        R = solver.internal_force() if solver.reuse is None else solver.R.copy()
+        n = len(R.array)
+        r = R.array.copy()
+        r[solver.bc_local] = 0.0
+        R.destroy()
+        return abs(self.setup.mesh.comm.allreduce(float(np.dot(self.sens.lam.x.array[:n], r))))
+
+    def _check_reused_inertia(self) -> bool:
+        """With a kept factorization P: True if the current tangent K is known to have the
+        stable inertia.  P's count is exact; K keeps it unless an eigenvalue of
+        :math:`KP^{-1}` lies on the non-positive real axis, which the Ritz values of the
+        last Krylov solve estimate (:meth:`reuse.FactorReuse.suspect`).  In doubt, or if P's
+        count differs, K is factorized here (exact; the new P of the next solves)."""
+        reuse, stable = self.solver.reuse, getattr(self, "stable_inertia", None)
+        if stable is None or reuse.inertia is None:
+            return True
+        if reuse.suspect() or reuse.inertia != stable:
+            return reuse.refactor() == stable
+        return True
 
     def pullback(self) -> np.ndarray:
         """:math:`dJ/d\\varphi_v` at the owned level-set DOFs (after :meth:`adjoint_solve`)."""
@@ -151,6 +226,16 @@ class StateMap:
         space.q.x.scatter_forward()
         space.prolong()
         return objective.value_and_gradient(space, self.baseline(objective.points, case.time))[0]
+
+    def scene_state(self) -> LoadCase | None:
+        """The load case that is the scene's own static problem (its voltage, no frozen
+        force) with a converged state, or None: its state is the outcome of the scene
+        for the current design, with nothing left to solve."""
+        v = self.setup.plan.voltage.value
+        for case in self.cases:
+            if case.force is None and case.q is not None and case.voltage == v:
+                return case
+        return None
 
     def analyse_dynamics(self):
         """Dynamic analysis of the current design: (solver, trajectory with the states,
@@ -210,17 +295,35 @@ class StateMap:
 
     # -- checkpoint -----------------------------------------------------------------------------
     def state_arrays(self) -> dict[str, np.ndarray]:
-        """This process's part of the state that a checkpoint keeps."""
-        return {"bc_last": self.solver.bc_values,
-                **{f"q_last_{c}": case.q for c, case in enumerate(self.cases)
-                   if case.q is not None}}
+        """This process's part of the state that a checkpoint keeps: per load case its
+        last state, level set, adjoint and objective goal, and the kept factorizations
+        (:meth:`reuse.FactorReuse.snapshot`: how to make them again), so that a resumed
+        run repeats the uninterrupted one's solves exactly."""
+        out = {"bc_last": self.solver.bc_values}
+        for c, case in enumerate(self.cases):
+            for key, value in (("q_last", case.q), ("phi_last", case.phi),
+                               ("lam_last", case.lam), ("goal", case.goal)):
+                if value is not None:
+                    out[f"{key}_{c}"] = np.asarray(value)
+        for i, r in getattr(self, "_reuses", {}).items():
+            out.update({f"reuse_{i}_{k}": v for k, v in r.snapshot().items()})
+        return out
 
     def load_state(self, data) -> None:
         """Restore what :meth:`state_arrays` returned (``data``: a mapping, e.g. an npz)."""
         for c, case in enumerate(self.cases):
             case.q = data[f"q_last_{c}"] if f"q_last_{c}" in data else None
+            case.phi = data[f"phi_last_{c}"] if f"phi_last_{c}" in data else None
+            case.lam = data[f"lam_last_{c}"] if f"lam_last_{c}" in data else None
+            case.goal = float(data[f"goal_{c}"]) if f"goal_{c}" in data else None
         if "bc_last" in data:
             self.solver.set_bc_values(data["bc_last"])
+        if self.solver.reusing:
+            indices = sorted({int(k.split("_")[1]) for k in data if k.startswith("reuse_")})
+            for i in indices:
+                prefix = f"reuse_{i}_"
+                self._reuse_at(i).restore({k[len(prefix):]: data[k] for k in data
+                                          if k.startswith(prefix)})
 
 
 class PlateStateMap(StateMap):
@@ -228,6 +331,11 @@ class PlateStateMap(StateMap):
 
     def __init__(self, setup):
         super().__init__(setup)
+        o = setup.plan.optimization
+        if self.solver.reusing:
+            self.solver.enable_reuse()
+        self.predictor = bool(o is not None and o.predictor and self.solver.reuse is not None)
+        self._dR_dphi = None  # the compiled design derivative of the residual (predictor)
         self.bc0 = self.solver.bc_values.copy()
         self.q_pre = None  # state after the (design-independent) prestretch stage
         self.bc_pre = None
@@ -238,6 +346,8 @@ class PlateStateMap(StateMap):
         if that fails, the scene's stages from the prestretched state (the voltage stage
         ending at the case's voltage)."""
         setup, solver = self.setup, self.solver
+        self._case = case
+        self._activate(case)
         voltage = case.voltage
         solver.set_extra_force(case.force)
         its0 = solver.iterations
@@ -247,9 +357,23 @@ class PlateStateMap(StateMap):
             setup.space.q.x.scatter_forward()
             setup.model.voltage.value = voltage
             setup.model.load_factor.value = setup.stages[-1].load_factor[1]
-            ok, its, _ = solver.solve()
+            if solver.reuse is None:
+                ok, its, _ = solver.solve()
+            else:
+                if self.predictor and case.phi is not None:
+                    self._predict(case.phi)
+                goal = None
+                if case.goal is not None and case.lam is not None:
+                    w = solver.x.duplicate()
+                    w.array[:] = case.lam
+                    w.array[solver.bc_local] = 0.0
+                    goal = (w, case.goal, GOAL_RESIDUAL * solver._atol)
+                ok, its = solver.reuse.solve(solver._atol, goal)
+                if goal is not None:
+                    goal[0].destroy()
             if ok and self._acceptable(its):
                 case.q = solver.x.array.copy()
+                case.phi = setup.model.phi.x.array.copy()
                 self._its = solver.iterations - its0
                 return self._its
         stages = [dataclasses.replace(s, voltage=(0.0, voltage)) if s.name == "voltage" else s
@@ -270,8 +394,39 @@ class PlateStateMap(StateMap):
             if st.name == "prestretch":
                 self.q_pre, self.bc_pre = solver.x.array.copy(), solver.bc_values.copy()
         case.q = solver.x.array.copy()
+        case.phi = setup.model.phi.x.array.copy()
         self._its = solver.iterations - its0
         return self._its
+
+    def _predict(self, phi_old: np.ndarray) -> None:
+        """First-order predictor of the state for the design change
+        :math:`\\delta\\varphi = \\varphi - \\varphi_{old}`: :math:`q \\mathrel{+}=
+        -P^{-1} T^T \\partial R_b/\\partial\\varphi[\\delta\\varphi]` with the kept
+        factorization P (one back-solve; the Dirichlet rows untouched)."""
+        import dolfinx.fem as fem
+        import dolfinx.fem.petsc as fp
+        import ufl
+        from petsc4py import PETSc
+
+        model, solver = self.setup.model, self.solver
+        reuse = solver.reuse
+        if not reuse.factorized:
+            return
+        if self._dR_dphi is None:
+            self._dphi = fem.Function(model.V_phi)
+            self._dR_dphi = fem.form(ufl.derivative(model._R_ufl, model.phi, self._dphi))
+        self._dphi.x.array[:] = model.phi.x.array - phi_old
+        vb = fp.assemble_vector(self._dR_dphi)
+        vb.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        b = solver.x.duplicate()
+        model.space.restrict_vector(vb, b)
+        b.array[solver.bc_local] = 0.0
+        dq = b.duplicate()
+        reuse.ksp.getPC().apply(b, dq)
+        solver.x.axpy(-1.0, dq)
+        model.space.q.x.scatter_forward()
+        for vec in (vb, b, dq):
+            vec.destroy()
 
     def _acceptable(self, its: int) -> bool:
         """Whether a warm-started state is one that the staged solve would accept: det F > 0
@@ -281,6 +436,8 @@ class PlateStateMap(StateMap):
         (:func:`newton.run_stage`) and raise if the design has no stable state."""
         if self.setup.model.min_jacobian() <= 0:
             return False
+        if self.solver.reuse is not None:
+            return self._check_reused_inertia()
         if its == 0 or self.stable_inertia is None:
             return True
         return self.solver.negative_eigenvalues() == self.stable_inertia
@@ -316,6 +473,8 @@ class MechanismStateMap(StateMap):
         solver, setup = self.solver, self.setup
         solver.set_extra_force(case.force)
         self._its = None
+        self._case = case
+        self._activate(case)
         if case.q is None:
             raise RuntimeError("a mechanism is optimized with ESL load cases (optimize_dynamic)")
         its0 = solver.iterations

@@ -300,7 +300,15 @@ def _optimize(setup, target, t0: float, resume: bool = False) -> int:
         # opt.alpha is its not yet evaluated update)
         final = opt.alpha if opt.alpha_evaluated is None else opt.alpha_evaluated
         opt.set_design(final)
-        outcome = problem.solve(setup)  # the optimized design, from the reference state
+        case = opt.states.scene_state() if opt.alpha_evaluated is not None else None
+        if case is not None:  # the state of the final design is in hand: no re-solve
+            setup.model.voltage.value = case.voltage
+            setup.model.load_factor.value = setup.stages[-1].load_factor[1]
+            outcome = problem.state_outcome(
+                setup, case.q, name="optimized design",
+                negative_eigenvalues=getattr(opt.states, "stable_inertia", None) or 0)
+        else:  # the optimized design, from the reference state
+            outcome = problem.solve(setup)
         h = opt.history
         extra = {"optimization": {
             "stop": reason, "iterations": len(h.objective), "method": opt.opt["method"],

@@ -100,7 +100,7 @@ def result_record(outcome, extra: dict | None = None) -> dict:
               space.Q.dofmap.index_map.size_global * space.Q.dofmap.index_map_bs),
         probes=outcome.probes, history=outcome.history, energies=outcome.energies,
         electrode_area=outcome.electrode_area, electrode_fraction=outcome.electrode_fraction,
-        stages=setup.stages, stage_results=outcome.stage_results,
+        stages=outcome.stages or setup.stages, stage_results=outcome.stage_results,
         last_converged_voltage=setup.model.voltage.value,
         timings={**setup.timings, **outcome.timings},
         extras={**({"mechanism": outcome.mechanism} if outcome.mechanism else {}),

@@ -222,19 +222,42 @@ class GeneralizedAlphaSolver(newton.NewtonSolver):
             F.axpy(1.0, tmp)
 
     def _add_tangent_terms(self, J) -> None:
+        c_k, c_m, c_c = self._tangent_coefficients()
+        if c_k != 1.0:
+            J.scale(c_k)
+        J.axpy(c_m, self.M, structure=J.Structure.SUBSET_NONZERO_PATTERN)
+        if self.C is not None:
+            J.axpy(c_c, self.C, structure=J.Structure.SUBSET_NONZERO_PATTERN)
+        if self.kv is not None:
+            self.kv.add_tangent(J, c_k, c_c)
+
+    def _tangent_coefficients(self) -> tuple[float, float, float]:
+        """(c_k, c_m, c_c): :math:`J = c_k K + c_m M + c_c C` of one step."""
         p, h = self.p, self.h
         if self._ab:  # d/dq_{n+1} of M qdd_{n+1} + C v_{n+1} + f(q_{n+1})
             c_k, c_m = 1.0, (1 - p.alpha_m) / ((1 - p.alpha_f) * p.beta * h * h)
         else:
             c_k, c_m = 1 - p.alpha_f, (1 - p.alpha_m) / (p.beta * h * h)
-        if c_k != 1.0:
-            J.scale(c_k)
-        J.axpy(c_m, self.M, structure=J.Structure.SUBSET_NONZERO_PATTERN)
-        if self.C is not None:
-            J.axpy(c_k * p.gamma / (p.beta * h), self.C,
-                   structure=J.Structure.SUBSET_NONZERO_PATTERN)
+        return c_k, c_m, c_k * p.gamma / (p.beta * h)
+
+    def supports_reuse(self) -> bool:
+        """Kelvin-Voigt damping has no matrix-free action: such a solver factorizes."""
+        return self.kv is None
+
+    def _add_action_terms(self, v, y) -> None:
+        """``y = c_k K v + c_m M v + c_c C v`` (Kelvin-Voigt damping has no matrix-free
+        action: such a solver does not reuse factorizations)."""
         if self.kv is not None:
-            self.kv.add_tangent(J, c_k, c_k * p.gamma / (p.beta * h))
+            raise NotImplementedError("no matrix-free tangent with Kelvin-Voigt damping")
+        c_k, c_m, c_c = self._tangent_coefficients()
+        if c_k != 1.0:
+            y.scale(c_k)
+        tmp = self._tmp
+        self.M.mult(v, tmp)
+        y.axpy(c_m, tmp)
+        if self.C is not None:
+            self.C.mult(v, tmp)
+            y.axpy(c_c, tmp)
 
     # one step
     def step(self, h: float) -> tuple[bool, int]:
@@ -248,10 +271,16 @@ class GeneralizedAlphaSolver(newton.NewtonSolver):
         self.x.axpy(h, self.v_n)
         self.x.axpy(0.5 * h * h, self.a_n)
         self.x.array[self.bc_local] = self.bc_values
-        self.snes.solve(None, self.x)
-        its = self.snes.getIterationNumber()
-        self.iterations += its
-        ok = self.snes.getConvergedReason() > 0 and bool(np.isfinite(self.x.array_r).all())
+        if self.reusing:  # the step tangent changes slowly: keep its factorization
+            ok, its = self.enable_reuse().solve(self._atol, rtol=self.options.rtol,
+                                                max_it=self.options.max_it)
+            if ok:
+                self.reuse.end_problem()
+        else:
+            self.snes.solve(None, self.x)
+            its = self.snes.getIterationNumber()
+            self.iterations += its
+            ok = self.snes.getConvergedReason() > 0 and bool(np.isfinite(self.x.array_r).all())
         if ok:
             self._advance()
             self.t_n += h

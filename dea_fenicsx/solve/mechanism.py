@@ -68,6 +68,7 @@ from dea_fenicsx.base.rssr import (
 )
 from dea_fenicsx.physics.forms import point_dofs, vertex_at
 from dea_fenicsx.solve import dynamics, newton
+from dea_fenicsx.solve.reuse import forcing
 
 LOG = logging.getLogger(__name__)  # progress at INFO (the CLI shows it, rank 0)
 
@@ -97,6 +98,12 @@ class _Border:
     :math:`dq = -y_1 - y_2\\, d\\theta`).  The Schur complement :math:`s = k - c_a\\cdot y_2`
     and MUMPS's inertia of :math:`K_{ff}` give the inertia of the whole system.
     """
+
+    def supports_reuse(self) -> bool:
+        """As the plate solver's: the bordered solves then apply :math:`K_{ff}^{-1}` by
+        GMRES preconditioned by the kept factorization, and the border vectors
+        :math:`c_1, c_a, k` come from matrix-free tangent actions."""
+        return super().supports_reuse()
 
     @staticmethod
     def _joint_dof_sets(space, joints: Joints):
@@ -132,6 +139,7 @@ class _Border:
         self.border_iterations = 0
         self._vecs = [self.R.duplicate() for _ in range(7)]
         self._border_data = None
+        self._y2 = None  # the last K_ff^-1 c1 (a kept factorization's initial guess)
 
     # -- joint kinematics -------------------------------------------------------------------
     def _n_owned(self):
@@ -269,10 +277,40 @@ class _Border:
         ksp.setOperators(K, K)
         return c1, ca, k
 
+    def _border_tangent_mf(self, x, th):
+        """:meth:`_border_tangent` without assembling or factorizing anything: :math:`c_1 =
+        (K e_1)_f`, :math:`c_a = (K e_a)_f` (the tangent is symmetric) and :math:`k` from
+        two matrix-free tangent actions at the current state."""
+        G, _, ea, e1, c1, ca = self._vecs[:6]
+        self._sync(x)
+        th_a, dth_a = self._theta_alpha(th)
+        self._b_vector(e1, self._dB(th))
+        self._b_vector(ea, self._dB(th_a))
+        self.apply_tangent(e1, c1, constrained=False)
+        self.apply_tangent(ea, ca, constrained=False)
+        _, k_rocker = self._rocker_terms(th)
+        self._b_vector(self._vecs[6], self._ddB(th_a))
+        k = ea.dot(c1) + dth_a * G.dot(self._vecs[6]) + k_rocker  # G: from the residual call
+        c1.array[self.bc_local] = 0.0
+        ca.array[self.bc_local] = 0.0
+        return c1, ca, k
+
+    def _apply_inverse(self, b, out, rtol: float) -> None:
+        """``out = K_ff^{-1} b``: GMRES with the kept factorization, or the last one."""
+        if self.reuse is not None:
+            self.reuse.linear_solve(b, out, rtol)
+        else:
+            self.snes.getKSP().solve(b, out)
+
     def _border_solve(self, t: float, max_it: int | None = None) -> tuple[bool, int]:
-        """Newton on (q, theta3) at time t from the current (x, theta3)."""
+        """Newton on (q, theta3) at time t from the current (x, theta3); with a kept
+        factorization the corrections are inexact (Eisenstat-Walker tolerances, as
+        :meth:`reuse.FactorReuse.solve`)."""
         max_it = max_it or self.options.max_it
         ksp = self.snes.getKSP()
+        if self.reusing:
+            self.enable_reuse()
+        eta = self.reuse.options.eta_first if self.reuse is not None else 0.0
         self.time = t
         y1, y2 = self.x.duplicate(), self.x.duplicate()
         x_old = self.x.duplicate()
@@ -293,9 +331,25 @@ class _Border:
                     break
                 if its == max_it:
                     break
-                c1, ca, k = self._border_tangent(self.x, th)
-                ksp.solve(F, y1)
-                ksp.solve(c1, y2)
+                if self.reuse is None:
+                    c1, ca, k = self._border_tangent(self.x, th)
+                    ksp.solve(F, y1)
+                    ksp.solve(c1, y2)
+                else:
+                    atol = max(self._atol, self.options.rtol * norm0)
+                    eta = forcing(eta, norm, atol, self.reuse.options)
+                    c1, ca, k = self._border_tangent_mf(self.x, th)
+                    try:
+                        self.reuse.linear_solve(F, y1, eta)
+                        # y2 = K^-1 c1 enters the step times d theta, not relative to the
+                        # residual: solved tightly, from the last one (it changes little)
+                        self.reuse.adjoint(c1, y2, self.reuse.options.eta_min,
+                                           guess=self._y2 if its else None)
+                    except RuntimeError:
+                        break
+                    if self._y2 is None:
+                        self._y2 = y2.duplicate()
+                    y2.copy(self._y2)
                 self.schur = k - ca.dot(y2)
                 self._border_data = (c1.copy(), ca.copy(), k)
                 dth = (ca.dot(y1) - R_th) / self.schur
@@ -334,6 +388,8 @@ class _Border:
                         best = (step, norm)
                 if best is not None and best[0] != step:  # redo the best trial
                     th, F, R_th, norm = trial(best[0])
+                if self.reuse is not None and math.isfinite(norm) and norm_old > 0:
+                    eta = min(self.reuse.options.eta_first, 0.9 * (norm / norm_old) ** 2)
         finally:
             for v in (y1, y2, x_old):
                 v.destroy()
@@ -365,7 +421,8 @@ class _Border:
         n = super().negative_eigenvalues()
         return n if n < 0 else n + int(self.schur < 0)
 
-    def adjoint_solve(self, rhs: np.ndarray, refactor: bool = False, rhs_theta: float = 0.0):
+    def adjoint_solve(self, rhs: np.ndarray, refactor: bool = False, rhs_theta: float = 0.0,
+                      guess=None):
         """Adjoint of the bordered system, :math:`S^T (\\lambda_q, \\lambda_\\theta) =
         (\\partial J/\\partial q, \\partial J/\\partial\\theta_3)`, with the last factorization.
 
@@ -373,18 +430,22 @@ class _Border:
         the free rows, :math:`B'(\\theta_3)\\lambda_\\theta` on the B rows, 0 on the A and
         spin rows -- the direction in which the residual's design derivative is taken.
         """
-        if refactor or self._border_data is None:
+        if self.reuse is not None:  # the border at this state, matrix-free
+            self._border_residual(self.x, self.theta3)
+            c1, ca, k = self._border_tangent_mf(self.x, self.theta3)
+            self._border_data = (c1.copy(), ca.copy(), k)
+        elif refactor or self._border_data is None:
             self._border_residual(self.x, self.theta3)
             c1, ca, k = self._border_tangent(self.x, self.theta3)
             self._border_data = (c1.copy(), ca.copy(), k)
         c1, ca, k = self._border_data
-        ksp = self.snes.getKSP()
         b, y1, y2 = self.x.duplicate(), self.x.duplicate(), self.x.duplicate()
         b.array[:] = rhs[: len(b.array)]
         b.array[self.bc_local] = 0.0
         # S^T = [[K, ca], [c1^T, k]] (K_ff symmetric)
-        ksp.solve(b, y1)
-        ksp.solve(ca, y2)
+        rtol = self.reuse.options.adjoint_rtol if self.reuse is not None else 0.0
+        self._apply_inverse(b, y1, rtol)
+        self._apply_inverse(ca, y2, rtol)
         self.schur = k - c1.dot(y2)
         lam_th = (rhs_theta - c1.dot(y1)) / self.schur
         y1.axpy(-lam_th, y2)
@@ -420,9 +481,14 @@ class MechanismStatic(_Border, newton.NewtonSolver):
         angle is negative.  The factorization and the border are kept for
         :meth:`adjoint_solve`."""
         self._border_residual(self.x, self.theta3)  # G, which the tangent's k uses
-        c1, ca, k = self._border_tangent(self.x, self.theta3)
         y2 = self.x.duplicate()
-        self.snes.getKSP().solve(c1, y2)  # factorizes K_ff
+        if self.reusing:  # exact: the kept factorization made anew at this state
+            self.enable_reuse().refactor()
+            c1, ca, k = self._border_tangent_mf(self.x, self.theta3)
+            self.reuse.ksp.getPC().apply(c1, y2)
+        else:
+            c1, ca, k = self._border_tangent(self.x, self.theta3)
+            self.snes.getKSP().solve(c1, y2)  # factorizes K_ff
         self.schur = k - ca.dot(y2)
         y2.destroy()
         self._border_data = (c1.copy(), ca.copy(), k)
@@ -495,6 +561,12 @@ class MechanismDynamic(_Border, dynamics.GeneralizedAlphaSolver):
     :meth:`set_initial_rocker`.
     """
 
+    def supports_reuse(self) -> bool:
+        """No kept factorization across time steps: the coupler rotates with the linkage,
+        and its tangent in the global frame with it (measured: a factorization kept over
+        steps made the start-up 4x slower than one per Newton iteration)."""
+        return False
+
     def __init__(self, model, joints: Joints, params, program, rayleigh=(0.0, 0.0),
                  options=None, bc_dofs=(), kelvin_voigt: float = 0.0):
         sets = _Border._joint_dof_sets(model.space, joints)
@@ -540,6 +612,8 @@ class MechanismDynamic(_Border, dynamics.GeneralizedAlphaSolver):
         self.theta3 = self.th_n + h * self.w_n + 0.5 * h * h * self.b_n
         self._move_rigidly(self.x, self.t_n, self.th_n, self.t_n + h, self.theta3)
         ok, its = self._border_solve(self.t_n + h)
+        if ok and self.reuse is not None:
+            self.reuse.end_problem()
         if ok:
             # work of the driver over the step: the mean of the crank's forces on the plate
             # at t_n and t_{n+1} (the joint rows of the converged residuals) on the crank
@@ -634,6 +708,11 @@ def initial_state(static: MechanismStatic, program, t0: float, stages, delta: fl
     :math:`\\theta_3`).  Starting on the quasi-static path keeps the start-up transient
     small.  Returns ``(q0, v0, a0, (th0, w0, b0))`` as local arrays / floats.
     """
+    with static.factorizing():  # differenced below: the full Newton's stopping points
+        return _initial_state(static, program, t0, stages, delta)
+
+
+def _initial_state(static: MechanismStatic, program, t0: float, stages, delta: float):
     model = static.model
     dynamics.initial_stages(static, stages, program, t0)
     q0, th0 = static.x.array.copy(), static.theta3

@@ -24,6 +24,7 @@ reported as converged, whatever the step size.
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -58,6 +59,7 @@ class NewtonOptions:
     max_it: int = 25
     linesearch: str = "basic"
     monitor: Callable[[int, float], None] | None = None
+    reuse: bool = False  # Newton-Krylov with a kept factorization (reuse.FactorReuse)
 
 
 class NewtonSolver:
@@ -90,6 +92,7 @@ class NewtonSolver:
         self.Kb = fp.create_matrix(model.tangent_form)
         self.R = self.x.duplicate()
         self.extra_force = None  # a constant force vector on Q [N] (e.g. an ESL), or None
+        self.reuse = None  # a kept factorization (enable_reuse), or None
         self.iterations = 0
         # wall-clock seconds: residual assembly, tangent assembly (K_b), T^T K_b T, and the
         # whole Newton solves (the rest of which is the MUMPS factorization and solve)
@@ -167,6 +170,54 @@ class NewtonSolver:
     def _add_tangent_terms(self, J) -> None:
         """Hook for subclasses: modify J (the constrained rows are set afterwards)."""
 
+    def _add_action_terms(self, v, y) -> None:
+        """Hook for subclasses: the matrix-free counterpart of :meth:`_add_tangent_terms`
+        (modify ``y = K v`` for the direction ``v``, its Dirichlet entries zeroed)."""
+
+    def _action_form(self):
+        """The compiled directional derivative :math:`\\partial R_b/\\partial w[\\delta w]`
+        (a vector form; ``self._dw`` holds the direction), built on first use."""
+        if getattr(self, "_action", None) is None:
+            import dolfinx.fem as fem
+            import ufl
+
+            space = self.model.space
+            self._dw = fem.Function(space.W)
+            self._action = fem.form(ufl.derivative(self.model._R_ufl, space.w, self._dw))
+            self._v0 = self.x.duplicate()
+        return self._action
+
+    def apply_tangent(self, v, y, constrained: bool = True) -> None:
+        """``y = K v``: the constrained tangent at the current state applied to ``v``,
+        matrix-free (one vector assembly of the residual's directional derivative,
+        :math:`T^T \\partial R_b/\\partial w[T v]`; rows and columns of the Dirichlet
+        DOFs as in :meth:`tangent`: :math:`y_i = c\\,v_i` there).  ``constrained=False``:
+        the tangent before the Dirichlet rows and columns are set (all of ``v``, all rows)."""
+        import dolfinx.fem.petsc as fp
+        from petsc4py import PETSc
+
+        form = self._action_form()
+        space = self.model.space
+        v0 = self._v0
+        v.copy(v0)
+        if constrained:
+            v0.array[self.bc_local] = 0.0
+        if space.T is None:
+            v0.copy(self._dw.x.petsc_vec)
+        else:
+            space.T.mult(v0, self._dw.x.petsc_vec)
+        self._dw.x.scatter_forward()
+        t0 = time.perf_counter()
+        with self.Rb.localForm() as loc:
+            loc.set(0.0)
+        fp.assemble_vector(self.Rb, form)
+        self.Rb.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        space.restrict_vector(self.Rb, y)
+        self.timings["action"] = self.timings.get("action", 0.0) + time.perf_counter() - t0
+        self._add_action_terms(v0, y)
+        if constrained:
+            y.array[self.bc_local] = self.bc_scale * v.array_r[self.bc_local]
+
     def _assemble_tangent_form(self) -> None:
         import dolfinx.fem.petsc as fp
 
@@ -216,14 +267,43 @@ class NewtonSolver:
         self._residual(None, self.x, self.R)
         return self.R.norm()
 
+    def supports_reuse(self) -> bool:
+        """Whether this solver has a matrix-free tangent for :meth:`enable_reuse`."""
+        return True
+
+    @property
+    def reusing(self) -> bool:
+        """Whether the solves reuse a kept factorization (``options.reuse`` and supported,
+        and not inside :meth:`factorizing`)."""
+        return (bool(self.options.reuse) and self.supports_reuse()
+                and not getattr(self, "_factorizing", False))
+
+    @contextlib.contextmanager
+    def factorizing(self):
+        """Inside: a factorization per Newton iteration whatever ``options.reuse`` (for
+        solves whose results are differenced, e.g. the central differences of a start-up
+        velocity and acceleration, where the inexact corrections' different stopping
+        points would be amplified by 1/delta^2)."""
+        saved, reuse = getattr(self, "_factorizing", False), self.reuse
+        self._factorizing, self.reuse = True, None
+        try:
+            yield self
+        finally:
+            self._factorizing, self.reuse = saved, reuse
+
     def solve(self) -> tuple[bool, int, int]:
         """One Newton solve from the current state.  Returns (converged, iterations, reason).
 
         The Dirichlet values are imposed on the initial guess first, so the Newton
         corrections at those DOFs vanish.  Convergence is on the residual only
         (``snes_stol = 0``: a small Newton step is not convergence) and a non-finite state
-        or residual norm is a failure.
+        or residual norm is a failure.  With ``options.reuse`` the solve is Newton-Krylov
+        with the kept factorization (:meth:`solve_reusing`; reason 1 or -1).
         """
+        if self.reusing:
+            self.enable_reuse()
+            ok, its = self.solve_reusing()
+            return ok, its, 1 if ok else -1
         arr = self.x.array
         arr[self.bc_local] = self.bc_values
         self.model.space.q.x.scatter_forward()
@@ -238,18 +318,49 @@ class NewtonSolver:
         self._sync(self.x)
         return reason > 0 and finite, its, reason
 
-    def adjoint_solve(self, rhs: np.ndarray, refactor: bool = False) -> np.ndarray:
+    def enable_reuse(self, options=None):
+        """Keep a factorization across solves (:class:`reuse.FactorReuse`): afterwards
+        :meth:`solve_reusing` and :meth:`adjoint_solve` use it.  Returns it."""
+        from dea_fenicsx.solve.reuse import FactorReuse
+
+        if self.reuse is None:
+            self.reuse = FactorReuse(self, options)
+        return self.reuse
+
+    def solve_reusing(self, atol: float | None = None) -> tuple[bool, int]:
+        """Newton-Krylov from the current state with the kept factorization
+        (:meth:`enable_reuse` first): (converged, Newton iterations); converged means
+        :math:`\\|R\\|_2 \\le` ``atol`` (default: the solver's absolute tolerance, or its
+        relative one times the initial residual if larger), at most ``options.max_it``
+        corrections."""
+        return self.reuse.solve(self._atol if atol is None else atol,
+                                rtol=self.options.rtol, max_it=self.options.max_it)
+
+    def adjoint_solve(self, rhs: np.ndarray, refactor: bool = False,
+                      guess: np.ndarray | None = None) -> np.ndarray:
         """:math:`K\\lambda = b` with :math:`\\lambda_i = 0` on the Dirichlet DOFs, using the
         last factorization (``refactor``: assemble and factorize the tangent at the current
         state first).  ``rhs``: local array on Q; returns the owned part of
-        :math:`\\lambda`."""
+        :math:`\\lambda`.  With a kept factorization (:meth:`enable_reuse`) the solve is
+        GMRES on the current tangent preconditioned by it (relative residual 1e-10), and
+        ``refactor`` is not needed (``guess``: its initial guess, owned part)."""
         ksp = self.snes.getKSP()
-        if refactor:
+        reuse = self.reuse
+        if refactor and reuse is None:
             ksp.setOperators(self.tangent())
         b, lam = self.x.duplicate(), self.x.duplicate()
         b.array[:] = rhs[: len(b.array)]
         b.array[self.bc_local] = 0.0
-        ksp.solve(b, lam)
+        if reuse is not None:
+            g = None
+            if guess is not None:
+                g = b.duplicate()
+                g.array[:] = guess[: len(g.array)]
+            reuse.adjoint(b, lam, guess=g)
+            if g is not None:
+                g.destroy()
+        else:
+            ksp.solve(b, lam)
         out = lam.array.copy()
         b.destroy()
         lam.destroy()
@@ -269,6 +380,8 @@ class NewtonSolver:
         The last Newton factorization is that of the last-but-one iterate, whose inertia
         can differ from the converged state's next to a limit point.
         """
+        if self.reusing:  # the exact count, and the kept factorization of the next solves
+            return self.enable_reuse().refactor()
         ksp = self.snes.getKSP()
         ksp.setOperators(self.tangent(), self.K)
         ksp.setUp()
@@ -284,6 +397,8 @@ class NewtonSolver:
 
     def negative_eigenvalues(self) -> int:
         """Number of negative eigenvalues of the last factorized tangent (MUMPS inertia)."""
+        if self.reuse is not None and self.reuse.inertia is not None:
+            return self.reuse.inertia
         pc = self.snes.getKSP().getPC()
         try:
             return int(pc.getFactorMatrix().getMumpsInfog(12))

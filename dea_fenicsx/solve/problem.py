@@ -201,7 +201,8 @@ def build(scene: Scene | Plan) -> Setup:
     LOG.info(f"mesh: {pm.num_cells} {pm.cell_type} cells, {unknowns} unknowns ({plate.variant})")
     sc = plan.solver
     opts = newton.NewtonOptions(rtol=sc.rtol, atol=plan.newton_atol,
-                                 max_it=sc.max_iterations, linesearch=sc.linesearch)
+                                 max_it=sc.max_iterations, linesearch=sc.linesearch,
+                                 reuse=sc.newton == "reuse")
     return Setup(scene if isinstance(scene, Scene) else None, pm, msh, space, model, bc_dofs,
                  stages, probes, lam_p, A_pre, opts, timings, joints, plan)
 
@@ -239,6 +240,7 @@ class Outcome:
     electrode_area: float  # [m^2] on the reference mid-plane
     timings: dict
     mechanism: dict | None = None  # rocker angle, joint residuals and forces of a mechanism
+    stages: list | None = None  # the stages the results belong to (None: the scene's)
 
     @property
     def electrode_fraction(self) -> float:
@@ -303,6 +305,37 @@ def solve(setup: Setup, newton_log: Callable[[int, float], None] | None = None) 
                    setup.model.electrode_area(),
                    {"solve": t_solve, **{f"newton_{k}": v for k, v in newton_timings.items()}},
                    mechanism_record)
+
+
+def state_outcome(setup: Setup, q: np.ndarray, *, name: str = "design",
+                  newton_iterations: int = 0, negative_eigenvalues: int = -1,
+                  seconds: float = 0.0) -> Outcome:
+    """The :class:`Outcome` of a state in hand, without solving anything: ``q`` (local
+    array on Q) is an equilibrium at the model's current voltage and load factor (e.g.
+    the optimizer's state of its last design).  Its history is one step of one stage
+    ``name``; the probe displacements are measured from the frame configuration
+    (``scale`` times the reference points), as the optimizer's objectives are."""
+    space, model = setup.space, setup.model
+    space.q.x.array[: len(q)] = q
+    space.q.x.scatter_forward()
+    space.prolong()
+    names = list(setup.probes)
+    pts = np.array([setup.probes[n] for n in names]) if names else np.zeros((0, 2))
+    base = np.column_stack([setup.scale * pts, np.zeros(len(pts))])
+    final = space.evaluate(pts) if names else np.zeros((0, 3))
+    probes = {n: {"at": list(setup.plan.probe[i].at), "position": final[i].tolist(),
+                  "displacement": (final[i] - base[i]).tolist()}
+              for i, n in enumerate(names)}
+    voltage, factor = float(model.voltage.value), float(model.load_factor.value)
+    step = newton.StepRecord(name, 1.0, voltage, factor, newton_iterations,
+                             negative_eigenvalues,
+                             {n: probes[n]["displacement"] for n in names},
+                             model.min_jacobian())
+    result = newton.StageResult(newton.STATUS_OK, "converged", 1.0, voltage, [step], 0,
+                                newton_iterations, seconds, None, negative_eigenvalues, 0)
+    return Outcome(setup, newton.STATUS_OK, "converged", [result], probes,
+                   stage_history([result], names), model.energies(), model.electrode_area(),
+                   {"solve": seconds}, None, [newton.Stage(name, 1)])
 
 
 def nodal_fields(setup: Setup) -> dict[str, np.ndarray] | None:

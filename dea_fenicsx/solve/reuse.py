@@ -1,0 +1,369 @@
+"""Newton-Krylov with a reused factorization: solves near a known state at back-solve cost.
+
+In a design loop (and in the ESL problems and the time steps of a dynamic analysis) a
+sequence of nonlinear problems :math:`R_k(q) = 0` is solved whose tangents change little
+from one to the next.  A MUMPS factorization costs tens of back-solves
+(33 at 40x40 ANCF), and the tangent matrix assembly as much again, so
+:class:`FactorReuse` keeps one factorization :math:`P = LDL^T` of a tangent
+:math:`K(q_P)` and solves every Newton correction of the later problems by GMRES on the
+current tangent, preconditioned by it (right preconditioning, so GMRES minimises the
+true residual):
+
+.. math::  K(q_k)\\,\\delta q = -R(q_k) \\quad\\text{by GMRES on } K(q_k)P^{-1},
+
+with :math:`K(q_k)v` *matrix-free* -- the directional derivative of the residual form,
+:math:`T^T\\,\\partial R_b/\\partial w[Tv]`, one vector assembly (``ufl.derivative`` of
+the same residual with a function as direction; 8.6 ms against 193 ms for the matrix at
+40x40).  The inner tolerance is Eisenstat-Walker's
+:math:`\\eta_k = 0.9(\\|R_k\\|/\\|R_{k-1}\\|)^2` (1e-2 for the first correction), an
+inexact Newton method whose outer iteration keeps its rate up to the inner accuracy;
+the correction expected to reach the residual tolerance :math:`\\tau` is solved to
+:math:`10^{-4}\\tau/\\|R_k\\|` (:data:`LAND`, :func:`forcing`).  When a Krylov solve needs more than ``refactor_after``
+iterations, or does not converge, the tangent is assembled and factorized at the current
+iterate and the solve repeated: a new :math:`P`.
+
+Stability (the inertia of the tangent, see :mod:`base.stepping`).  Every factorization
+gives the exact number of negative eigenvalues of :math:`K(q_P)` (MUMPS INFOG(12)).
+Between factorizations, :math:`K(q) = P + (K(q) - P)` keeps the inertia of :math:`P` as
+long as :math:`P + t(K - P) = P(I + t(P^{-1}K - I))` is nonsingular for
+:math:`t \\in [0, 1]`, i.e. as long as no eigenvalue of :math:`P^{-1}K` lies on the
+non-positive real axis.  The Ritz values of every GMRES solve estimate that spectrum
+(its extreme, isolated eigenvalues first, which an approaching instability produces);
+:meth:`FactorReuse.suspect` reports a Ritz value with real part below ``ritz_floor``,
+and the callers then factorize at the converged state for the exact count.  An
+instability also makes the Krylov counts grow, which refactorizes by itself.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+
+# The correction that reaches the residual tolerance is solved to LAND times it: the
+# last correction lands well below the tolerance, as a quadratically converging full
+# Newton step does, and the state errors stay those of the full Newton (with the
+# tolerance alone, a soft system's state error K^-1 R was measured 20x the full Newton's).
+LAND = 1e-4
+
+
+def forcing(eta: float, norm: float, target: float, options) -> float:
+    """The relative tolerance of the next correction: ``eta`` (Eisenstat-Walker's, or
+    the first one's), unless that correction would reach the residual tolerance
+    ``target`` anyway -- then it is the one that lands :data:`LAND` below it."""
+    eta = min(options.eta_first, max(eta, options.eta_min))
+    if eta * norm <= target:
+        eta = max(LAND * target / norm, options.eta_min)
+    return min(eta, options.eta_first)
+
+
+@dataclass
+class ReuseOptions:
+    """Settings of :class:`FactorReuse`.
+
+    ``refactor_after``: a Krylov solve needing more iterations than this factorizes anew
+    (and the next solves start from the new factorization); ``max_krylov``: GMRES
+    iterations (and restart length) before a solve counts as failed; ``eta_first``: the
+    relative inner tolerance of the first correction (then Eisenstat-Walker's
+    :math:`\\eta_k = 0.9(\\|R_k\\|/\\|R_{k-1}\\|)^2`, bounded by it), ``eta_min``: the
+    tightest; ``adjoint_rtol``: that of adjoint solves; ``max_it``: Newton corrections
+    per solve; ``factor_cost``: a factorization with its tangent assembly in Krylov
+    iterations (measured: 20 at 20x20 ANCF, 26 at 40x40, 2 cores);
+    ``ritz_floor``: a Ritz value of :math:`K P^{-1}` with real part below this is an
+    inertia suspect.
+    """
+
+    refactor_after: int = 30
+    factor_cost: float = 25.0
+    max_krylov: int = 60
+    eta_first: float = 1e-2
+    eta_min: float = 1e-10
+    adjoint_rtol: float = 1e-8
+    max_it: int = 12
+    ritz_floor: float = 0.1
+
+
+class _TangentAction:
+    """PETSc python-matrix context: ``y = K(q) v`` by :meth:`NewtonSolver.apply_tangent`."""
+
+    def __init__(self, solver):
+        self.solver = solver
+
+    def mult(self, _mat, v, y):
+        self.solver.apply_tangent(v, y)
+
+
+class FactorReuse:
+    """A kept factorization of the constrained tangent of ``solver`` (a
+    :class:`newton.NewtonSolver`) and the Newton-Krylov solves that use it.
+
+    Counters: ``factorizations`` (MUMPS numeric factorizations made here),
+    ``krylov_iterations`` (tangent actions), ``newton_iterations``; ``inertia`` the
+    negative-pivot count of the current factorization (None before the first).
+    """
+
+    def __init__(self, solver, options: ReuseOptions | None = None,
+                 prefix: str = "dea_reuse_"):
+        from petsc4py import PETSc
+
+        self.solver = solver
+        self.options = options or ReuseOptions()
+        comm = solver.K.getComm()
+        self.P = solver.K.duplicate(copy=False)  # the factorized tangent (a copy of K)
+        self.A = PETSc.Mat().createPython(solver.K.getSizes(), comm=comm)
+        self.A.setPythonContext(_TangentAction(solver))
+        self.A.setUp()
+        ksp = PETSc.KSP().create(comm)
+        ksp.setOptionsPrefix(prefix)
+        ksp.setOperators(self.A, self.P)
+        ksp.setType("gmres")
+        ksp.setGMRESRestart(self.options.max_krylov)
+        # modified Gram-Schmidt: classical GS's multi-dot products (BLAS) round
+        # differently with the vectors' memory alignment, so two runs of the same
+        # problem differed at 1e-12; with MGS the answers are the same in every run
+        opts = PETSc.Options()
+        opts[prefix + "ksp_gmres_modifiedgramschmidt"] = None
+        ksp.setPCSide(PETSc.PC.Side.RIGHT)
+        ksp.setNormType(PETSc.KSP.NormType.UNPRECONDITIONED)
+        ksp.setInitialGuessNonzero(False)
+        pc = ksp.getPC()
+        pc.setType("cholesky")
+        pc.setFactorSolverType("mumps")
+        ksp.setFromOptions()
+        del opts[prefix + "ksp_gmres_modifiedgramschmidt"]
+        ksp.setComputeEigenvalues(True)
+        self.ksp = ksp
+        self.factorizations = 0
+        self.krylov_iterations = 0
+        self.newton_iterations = 0
+        self.inertia: int | None = None
+        self.fresh = False  # the factorization belongs to the current iterate
+        self.last_ritz_min = np.inf  # smallest real part of the last solve's Ritz values
+        self._need_factor = True
+        self.timings = {"factor": 0.0, "krylov": 0.0}
+        self._mark, self._cycle = 0, []
+        self._at = None  # (q, phi, voltage, load factor) of the factorization
+
+    # -- the factorization ---------------------------------------------------------------
+    @property
+    def factorized(self) -> bool:
+        return not self._need_factor
+
+    def invalidate(self) -> None:
+        """Forget the factorization (the next solve factorizes first)."""
+        self._need_factor = True
+
+    def refactor(self) -> int:
+        """Assemble the tangent at the solver's current state, factorize it; returns (and
+        keeps) its number of negative eigenvalues."""
+        from petsc4py import PETSc
+
+        t0 = time.perf_counter()
+        K = self.solver.tangent()
+        K.copy(self.P, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
+        self.ksp.setOperators(self.A, self.P)
+        self.ksp.setUp()
+        pc = self.ksp.getPC()
+        self.inertia = int(pc.getFactorMatrix().getMumpsInfog(12))
+        self.factorizations += 1
+        self._cycle = []  # Krylov costs of the problems solved with this factorization
+        model = self.solver.model
+        self._at = (self.solver.x.array.copy(),
+                    None if model.phi is None else model.phi.x.array.copy(),
+                    float(model.voltage.value), float(model.load_factor.value))
+        self._need_factor = False
+        self.fresh = True
+        self.timings["factor"] += time.perf_counter() - t0
+        return self.inertia
+
+    # -- linear solves -----------------------------------------------------------------------
+    def _krylov(self, b, x, rtol: float) -> tuple[bool, int]:
+        from mpi4py import MPI
+
+        t0 = time.perf_counter()
+        self.ksp.setTolerances(rtol=rtol, atol=0.0, max_it=self.options.max_krylov)
+        self.ksp.solve(b, x)
+        its = self.ksp.getIterationNumber()
+        self.krylov_iterations += its
+        ok = self.ksp.getConvergedReason() > 0 and bool(np.isfinite(x.array_r).all())
+        if its > 0:
+            ritz = self.ksp.computeEigenvalues()
+            local = float(np.min(ritz.real)) if len(ritz) else np.inf
+        else:
+            local = np.inf
+        comm = self.solver.K.getComm().tompi4py()
+        self.last_ritz_min = comm.allreduce(local, op=MPI.MIN)
+        self.timings["krylov"] += time.perf_counter() - t0
+        return ok, its
+
+    def linear_solve(self, b, x, rtol: float) -> int:
+        """:math:`K(q)x = b` at the solver's current state to relative residual ``rtol``;
+        factorizes first if needed, and again (once) at the current state if the Krylov
+        solve fails or needs more than ``refactor_after`` iterations.  Returns the Krylov
+        iterations; raises RuntimeError if even a fresh factorization does not converge."""
+        if self._need_factor:
+            self.refactor()
+        ok, its = self._krylov(b, x, rtol)
+        if ok:
+            # converged: slow solves only make the next problem start from a new one
+            if its > self.options.refactor_after:
+                self._need_factor = True
+            self.fresh = False
+            return its
+        if not self.fresh:
+            self.refactor()
+            ok, its2 = self._krylov(b, x, rtol)
+            self.fresh = False
+            if ok:
+                return its + its2
+        raise RuntimeError(f"the preconditioned Krylov solve did not converge ({its} its)")
+
+    def end_problem(self) -> None:
+        """Close one problem of the sequence (a design's state and adjoint solves, a
+        time step) and decide whether the next one starts from a new factorization.
+
+        With :math:`c_f` the cost of a factorization (tangent assembly included) and
+        :math:`c_1 \\dots c_n` the Krylov costs of the problems solved since it, the
+        average cost per problem of the cycle, :math:`(c_f + \\sum c_i)/n`, falls while
+        the problems stay cheap and rises once they grow with the factorization's age;
+        a new factorization is due as soon as the last problem cost more than that
+        average.  Costs are counted in Krylov iterations (a tangent action and a
+        back-solve each) and :math:`c_f` is ``options.factor_cost`` of them, so the
+        decisions, and with them the answers, do not depend on the machine's load."""
+        cost = self.krylov_iterations - self._mark
+        self._mark = self.krylov_iterations
+        self._cycle.append(cost)
+        if self.factorizations == 0:
+            return
+        if cost > (self.options.factor_cost + sum(self._cycle)) / len(self._cycle):
+            self._need_factor = True
+
+    # -- checkpoints -------------------------------------------------------------------------
+    def snapshot(self) -> dict[str, np.ndarray]:
+        """What makes the kept factorization again (:meth:`restore`): the state, level
+        set, voltage and load factor it was made at, and its cycle's costs."""
+        if self._at is None:
+            return {}
+        q, phi, voltage, factor = self._at
+        out = {"q": q, "voltage": np.array(voltage), "load_factor": np.array(factor),
+               "cycle": np.array(self._cycle, dtype=float),
+               "need": np.array(self._need_factor)}
+        if phi is not None:
+            out["phi"] = phi
+        return out
+
+    def restore(self, snap) -> None:
+        """Factorize again at a :meth:`snapshot`'s state (the current state, level set and
+        loads are left as they are), with its cycle: a resumed run continues with the
+        factorization the uninterrupted one had, so it gives the same answers."""
+        if not snap or "q" not in snap:
+            return
+        s, model = self.solver, self.solver.model
+        saved = (s.x.array.copy(), None if model.phi is None else model.phi.x.array.copy(),
+                 float(model.voltage.value), float(model.load_factor.value))
+        try:
+            self._set(snap["q"], snap.get("phi"), float(snap["voltage"]),
+                      float(snap["load_factor"]))
+            self.refactor()
+        finally:
+            self._set(*saved)
+        self._cycle = [float(c) for c in snap["cycle"]]
+        self._need_factor = bool(snap["need"])
+        self.fresh = False
+
+    def _set(self, q, phi, voltage, factor) -> None:
+        s, model = self.solver, self.solver.model
+        s.x.array[:] = q
+        if phi is not None and model.phi is not None:
+            model.phi.x.array[:] = phi
+            model.phi.x.scatter_forward()
+        model.voltage.value = voltage
+        model.load_factor.value = factor
+        s._sync(s.x)
+
+    def suspect(self) -> bool:
+        """Whether the last Krylov solve's Ritz values put the inertia of the current
+        tangent in doubt (see the module docstring)."""
+        return self.last_ritz_min < self.options.ritz_floor
+
+    # -- nonlinear solve -----------------------------------------------------------------------
+    def solve(self, atol: float, goal=None, rtol: float = 0.0,
+              max_it: int | None = None) -> tuple[bool, int]:
+        """Newton from the solver's current state until :math:`\\|R\\|_2 \\le` ``atol``, each
+        correction by :meth:`linear_solve`.  Returns (converged, Newton iterations).  A
+        non-finite residual, a failed Krylov solve or ``max_it`` corrections are a failure
+        (the state is left where it is: the caller restores it).  Dirichlet values are imposed on the start first.
+
+        ``goal = (w, tol, loose)``: converged also when :math:`|w^T R| \\le` ``tol`` and
+        :math:`\\|R\\|_2 \\le` ``loose`` (``w``: a PETSc vector, e.g. the adjoint of a
+        nearby problem, so :math:`|w^T R|` estimates the objective's error).  ``rtol``:
+        converged also below ``rtol`` times the initial residual; ``max_it``: corrections
+        (default ``options.max_it``)."""
+        max_it = self.options.max_it if max_it is None else max_it
+        s = self.solver
+        arr = s.x.array
+        arr[s.bc_local] = s.bc_values
+        s.model.space.q.x.scatter_forward()
+        F = s.R
+        dx = s.x.duplicate()
+        t0 = time.perf_counter()
+        its = 0
+        try:
+            def done(norm):
+                if norm <= atol:
+                    return True
+                if goal is None or norm > goal[2]:
+                    return False
+                return abs(goal[0].dot(F)) <= goal[1]
+
+            s._residual(None, s.x, F)
+            norm = F.norm()
+            atol = max(atol, rtol * norm)
+            eta = self.options.eta_first
+            while not done(norm):
+                if its >= max_it or not np.isfinite(norm):
+                    return False, its
+                target = goal[2] if goal is not None and norm > goal[2] else atol
+                eta = forcing(eta, norm, target, self.options)
+                F.scale(-1.0)
+                try:
+                    self.linear_solve(F, dx, eta)
+                except RuntimeError:
+                    return False, its
+                s.x.axpy(1.0, dx)
+                its += 1
+                s._residual(None, s.x, F)
+                new = F.norm()
+                if not np.isfinite(new):
+                    return False, its
+                # Eisenstat-Walker (choice 2): the inner accuracy follows the outer rate
+                eta = min(self.options.eta_first, 0.9 * (new / norm) ** 2)
+                norm = new
+            return True, its
+        finally:
+            dx.destroy()
+            s.iterations += its
+            self.newton_iterations += its
+            s.timings["newton"] += time.perf_counter() - t0
+            s._sync(s.x)
+
+    def adjoint(self, rhs, out, rtol: float | None = None, guess=None) -> int:
+        """:math:`K\\lambda = b` (the constrained tangent is symmetric) at the current
+        state to relative residual ``rtol`` (default ``options.adjoint_rtol``), from the
+        initial guess ``guess`` (e.g. the last design's adjoint) or zero;
+        ``rhs``/``out`` PETSc vectors.  Returns the Krylov iterations."""
+        rtol = self.options.adjoint_rtol if rtol is None else rtol
+        if guess is None:
+            return self.linear_solve(rhs, out, rtol)
+        guess.copy(out)
+        self.ksp.setInitialGuessNonzero(True)
+        try:
+            return self.linear_solve(rhs, out, rtol)
+        finally:
+            self.ksp.setInitialGuessNonzero(False)
+
+    def destroy(self) -> None:
+        for obj in (self.ksp, self.A, self.P):
+            obj.destroy()

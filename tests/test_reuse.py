@@ -1,0 +1,165 @@
+"""The reused factorization (``solver.newton = 'reuse'``, :mod:`solve.reuse`) leaves every
+answer where the full Newton puts it: the matrix-free tangent is the assembled one, the
+static and dynamic states agree to the solver tolerance, the design loop's objective and
+gradient to what the state tolerance allows (measured here), and the volume quadrature is
+the assembled area.  It also does what it is for: far fewer factorizations."""
+
+import copy
+import tomllib
+from pathlib import Path
+
+import dolfinx_solver  # noqa: F401  (must precede dolfinx)
+import numpy as np
+import pytest
+from petsc4py import PETSc
+
+from dea_fenicsx.base import scene
+from dea_fenicsx.design import optimizer, volume
+from dea_fenicsx.solve import dynamics, newton, problem
+
+ROOT = Path(__file__).parent.parent
+
+
+def load(name: str) -> dict:
+    return tomllib.loads((ROOT / "demos/scenes" / name).read_text())
+
+
+def coarse_opt(newton_kind="reuse", **opt) -> dict:
+    raw = load("planar_dea_optimize.toml")
+    raw["geometry"]["divisions"] = [10, 10]
+    raw["levelset"].update(knots=[10, 10], holes=[2, 2], hole_radius=4e-3)
+    raw["voltage"]["steps"] = 4
+    raw["electrode"]["heaviside_width"] = 4e-3
+    raw["optimization"].update(opt)
+    raw["solver"] = {"newton": newton_kind}
+    raw["output"] = {"figures": [], "fields": False}
+    return raw
+
+
+PETSc.Log.begin()  # the event counts below (MUMPS numeric factorizations)
+
+
+def factorizations() -> int:
+    return PETSc.Log.Event("MatCholFctrNum").getPerfInfo()["count"]
+
+
+@pytest.mark.parametrize("variant", ["ancf", "lagrange"])
+def test_matrix_free_tangent_is_the_assembled_one(variant):
+    """K v by one vector assembly equals the assembled constrained tangent times v, at a
+    deformed state with Dirichlet rows (ANCF with T^T K_b T, Lagrange without)."""
+    raw = load("planar_dea.toml")
+    raw["geometry"]["divisions"] = [6, 6]
+    raw["plate"]["variant"] = variant
+    setup = problem.build(scene.validate(raw))
+    solver = newton.NewtonSolver(setup.model, setup.bc_dofs)
+    rng = np.random.default_rng(1)
+    solver.x.array[:] += 1e-3 * rng.standard_normal(len(solver.x.array)) * 1e-2
+    solver._sync(solver.x)
+    setup.model.voltage.value = 3000.0
+    K = solver.tangent()
+    v = solver.x.duplicate()
+    v.array[:] = rng.standard_normal(len(v.array))
+    y1, y2 = v.duplicate(), v.duplicate()
+    K.mult(v, y1)
+    solver.apply_tangent(v, y2)
+    assert (y1 - y2).norm() <= 1e-12 * y1.norm()
+
+
+def test_dynamic_tangent_action_includes_mass_and_damping():
+    """The generalized-alpha step tangent c_k K + c_m M + c_c C, matrix-free."""
+    raw = load("planar_dea_dynamic.toml")
+    raw["geometry"]["divisions"] = [4, 4]
+    setup = problem.build(scene.validate(raw))
+    params = dynamics.AlphaParameters.from_rho(0.8)
+    solver = dynamics.GeneralizedAlphaSolver(setup.model, setup.bc_dofs, params,
+                                             dynamics.VoltageProgram("constant", 1000.0),
+                                             rayleigh=(3.0, 1e-4))
+    solver.h = 1e-3
+    solver._sync(solver.x)
+    K = solver.tangent()
+    v = solver.x.duplicate()
+    v.array[:] = np.random.default_rng(2).standard_normal(len(v.array))
+    y1, y2 = v.duplicate(), v.duplicate()
+    K.mult(v, y1)
+    solver.apply_tangent(v, y2)
+    assert (y1 - y2).norm() <= 1e-12 * y1.norm()
+
+
+def test_static_analysis_same_answer_fewer_factorizations():
+    """The planar DEA's load programme: probes equal to 1e-10 of the frame size, the same
+    stage statuses, and fewer factorizations than one per Newton iteration."""
+    outs, counts = {}, {}
+    for kind in ("full", "reuse"):
+        raw = load("planar_dea.toml")
+        raw["geometry"]["divisions"] = [8, 8]
+        raw["solver"] = {"newton": kind}
+        before = factorizations()
+        out = problem.solve(problem.build(scene.validate(raw)))
+        counts[kind] = factorizations() - before
+        outs[kind] = out
+    assert outs["full"].status == outs["reuse"].status == "converged"
+    L = 0.04
+    for name, p in outs["full"].probes.items():
+        assert np.allclose(outs["reuse"].probes[name]["position"], p["position"], atol=1e-10 * L,
+                           rtol=0), name
+    assert counts["reuse"] < 0.6 * counts["full"], counts
+
+
+def test_design_loop_same_designs_gradient_error_measured():
+    """Five HJ iterations with the kept factorization; each design evaluated again with
+    the full Newton: the objective agrees to the state tolerance (relative 1e-8; the
+    dual-weighted estimate of its error is recorded and below it) and the gradient to
+    1e-5 relative (its measured error: the adjoint's 1e-6 Krylov tolerance and the state
+    residual), with a third of the full loop's factorizations at most."""
+    re = optimizer.Optimizer(problem.build(scene.validate(coarse_opt("reuse"))))
+    before = factorizations()
+    designs, grads = [], []
+    for k in range(5):
+        ev_hook = re.evaluate
+        seen = {}
+
+        def spy(alpha, _ev=ev_hook, _seen=seen):
+            _seen["ev"] = _ev(alpha)
+            return _seen["ev"]
+
+        re.evaluate = spy
+        re.run(max_iterations=k + 1)
+        designs.append(re.alpha_evaluated.copy())
+        grads.append(seen["ev"]["dJ"])
+    f_re = factorizations() - before
+    full = optimizer.Optimizer(problem.build(scene.validate(coarse_opt("full"))))
+    before = factorizations()
+    J_full, g_err = [], []
+    for alpha, g in zip(designs, grads, strict=True):
+        ev = full.evaluate(alpha)
+        J_full.append(ev["J"])
+        g_err.append(np.linalg.norm(g - ev["dJ"]) / np.linalg.norm(ev["dJ"]))
+    f_full = factorizations() - before
+    J_re = np.array(re.history.objective)
+    scale = np.abs(J_full).max()
+    assert np.abs(J_re - np.array(J_full)).max() <= 1e-8 * scale, (J_full, J_re)
+    assert max(re.history.state_error) <= 1e-8 * scale
+    assert max(g_err) <= 1e-5, g_err
+    assert f_re <= f_full / 3, (f_re, f_full)
+
+
+def test_area_quadrature_is_the_assembled_area():
+    """The volume bisection's NumPy quadrature against the assembled form, on level sets
+    cutting the cells in every way."""
+    opt = optimizer.Optimizer(problem.build(scene.validate(coarse_opt())))
+    model = opt.setup.model
+    quad = volume.AreaQuadrature(model)
+    E = opt.rbf.basis(model.V_phi.tabulate_dof_coordinates()[:, :2] * opt.setup.scale)
+    rng = np.random.default_rng(5)
+    for k in range(4):
+        alpha = opt.alpha0 * (1 + 0.5 * k) + 2e-3 * rng.uniform(-1, 1, opt.alpha0.shape)
+        opt.set_design(alpha)
+        exact = model.electrode_area()
+        assert quad.area(E @ alpha) == pytest.approx(exact, rel=1e-12)
+
+
+def test_full_newton_key_reproduces_the_old_loop():
+    """'full' factorizes at every Newton iteration: no kept factorization anywhere."""
+    opt = optimizer.Optimizer(problem.build(scene.validate(coarse_opt("full"))))
+    opt.run(max_iterations=2)
+    assert opt.states.solver.reuse is None
