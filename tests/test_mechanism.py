@@ -145,13 +145,15 @@ def test_mechanism_gradient_taylor_second_order(esl_setup_full):
 
 def test_mechanism_gradient_with_a_kept_factorization(esl_setup, esl_setup_full):
     """The bordered adjoint by GMRES with the kept factorization (matrix-free border
-    vectors) gives the exact gradient to 1e-6 and the same objective to 1e-9."""
+    vectors) gives the exact gradient to 1e-6, and the objectives differ by what the
+    dual-weighted residuals of the two states say (measured alone: 7e-12 m, all of it
+    the full Newton's, which stopped just past its tolerance from that warm start)."""
     evs = []
     for _, opt, _, _ in (esl_setup, esl_setup_full):
         shift = 0.01 * np.abs(opt.alpha0).max()  # a design other than the analysed one
         evs.append(opt.evaluate(opt.alpha0 + shift))
     (re, full) = evs
-    assert re["J"] == pytest.approx(full["J"], rel=1e-9)
+    assert abs(re["J"] - full["J"]) <= 2 * (re["state_error"] + full["state_error"]) + 1e-15
     assert np.linalg.norm(re["dJ"] - full["dJ"]) <= 1e-6 * np.linalg.norm(full["dJ"])
 
 

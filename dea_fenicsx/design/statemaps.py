@@ -177,16 +177,10 @@ class StateMap:
         return math.sqrt(self.setup.mesh.comm.allreduce(local))
 
     def state_error(self) -> float:
-        """The adjoint-weighted residual :math:`|\\lambda^T R(q)|` of the last state and
+        """The dual-weighted residual :math:`|\\lambda^T R(q)|` of the last state and
         adjoint solves: the first-order error of the objective due to the state's residual
-        (the dual-weighted residual estimate; the Dirichlet rows excluded)."""
-        solver = self.solver
-        R = solver.internal_force() if solver.reuse is None else solver.R.copy()
-        n = len(R.array)
-        r = R.array.copy()
-        r[solver.bc_local] = 0.0
-        R.destroy()
-        return abs(self.setup.mesh.comm.allreduce(float(np.dot(self.sens.lam.x.array[:n], r))))
+        (:meth:`newton.NewtonSolver.dual_weighted_residual`)."""
+        return self.solver.dual_weighted_residual(self.sens.lam.x.array)
 
     def _check_reused_inertia(self) -> bool:
         """With a kept factorization P: True if the current tangent K is known to have the

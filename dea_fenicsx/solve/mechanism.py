@@ -140,6 +140,7 @@ class _Border:
         self._vecs = [self.R.duplicate() for _ in range(7)]
         self._border_data = None
         self._y2 = None  # the last K_ff^-1 c1 (a kept factorization's initial guess)
+        self._lam_theta = 0.0  # the rocker component of the last adjoint
 
     # -- joint kinematics -------------------------------------------------------------------
     def _n_owned(self):
@@ -415,6 +416,20 @@ class _Border:
         F, R_th, norm = self._border_residual(self.x, self.theta3)
         return F, R_th + self.extra_moment, norm
 
+    def dual_weighted_residual(self, lam: np.ndarray) -> float:
+        """:math:`|\\lambda_q^T R_f + \\lambda_\\theta R_\\theta|` of the bordered system at
+        the current state (``lam``: :meth:`adjoint_solve`'s plate vector, whose rocker
+        component was kept): the objective's first-order error due to the residual."""
+        from mpi4py import MPI
+
+        F, R_th, _ = self._border_residual(self.x, self.theta3)
+        n = len(F.array)
+        lam_f = np.array(lam[:n], dtype=float)
+        lam_f[self.bc_local] = 0.0
+        local = float(np.dot(lam_f, F.array))
+        comm = self.model.space.mesh.comm
+        return abs(comm.allreduce(local, op=MPI.SUM) + self._lam_theta * R_th)
+
     def negative_eigenvalues(self) -> int:
         """Negative eigenvalues of the last bordered system: MUMPS inertia of K_ff plus one
         if the Schur complement is negative (statics: the system is symmetric)."""
@@ -448,6 +463,7 @@ class _Border:
         self._apply_inverse(ca, y2, rtol)
         self.schur = k - c1.dot(y2)
         lam_th = (rhs_theta - c1.dot(y1)) / self.schur
+        self._lam_theta = float(lam_th)
         y1.axpy(-lam_th, y2)
         self._b_vector(y2, self._dB(self.theta3))
         y1.axpy(lam_th, y2)

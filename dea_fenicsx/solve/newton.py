@@ -257,6 +257,17 @@ class NewtonSolver:
         self._static_residual(self.x, out)
         return out
 
+    def dual_weighted_residual(self, lam: np.ndarray) -> float:
+        """:math:`|\\lambda^T R(q)|` at the current state, the Dirichlet rows excluded
+        (``lam``: the adjoint, a local array on Q): the first-order error of an objective
+        whose adjoint is :math:`\\lambda`, due to the residual left by the solve."""
+        R = self.internal_force()
+        r = R.array.copy()
+        R.destroy()
+        r[self.bc_local] = 0.0
+        n = len(r)
+        return abs(self.model.space.mesh.comm.allreduce(float(np.dot(lam[:n], r))))
+
     def residual(self):
         """A new vector holding :math:`R(q)` at the current state (with the Dirichlet rows)."""
         self._residual(None, self.x, self.R)
