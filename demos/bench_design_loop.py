@@ -63,6 +63,7 @@ def merge(base: dict, extra: dict) -> dict:
 def worker(raw: dict) -> dict:
     """One optimization in this process; returns its measurements."""
     import dolfinx_solver  # noqa: F401
+
     from mpi4py import MPI
     from petsc4py import PETSc
 

@@ -4,11 +4,11 @@ static and dynamic states agree to the solver tolerance, the design loop's objec
 gradient to what the state tolerance allows (measured here), and the volume quadrature is
 the assembled area.  It also does what it is for: far fewer factorizations."""
 
-import copy
 import tomllib
 from pathlib import Path
 
 import dolfinx_solver  # noqa: F401  (must precede dolfinx)
+
 import numpy as np
 import pytest
 from petsc4py import PETSc

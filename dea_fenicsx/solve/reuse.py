@@ -1,9 +1,9 @@
 """Newton-Krylov with a reused factorization: solves near a known state at back-solve cost.
 
-In a design loop (and in the ESL problems and the time steps of a dynamic analysis) a
-sequence of nonlinear problems :math:`R_k(q) = 0` is solved whose tangents change little
-from one to the next.  A MUMPS factorization costs tens of back-solves
-(33 at 40x40 ANCF), and the tangent matrix assembly as much again, so
+In a design loop (and in the ESL problems, the load steps of a stage and the time steps
+of a dynamic analysis) a sequence of nonlinear problems :math:`R_k(q) = 0` is solved whose
+tangents change little from one to the next.  A MUMPS factorization costs tens of
+back-solves (33 at 40x40 ANCF), and the tangent matrix assembly as much again, so
 :class:`FactorReuse` keeps one factorization :math:`P = LDL^T` of a tangent
 :math:`K(q_P)` and solves every Newton correction of the later problems by GMRES on the
 current tangent, preconditioned by it (right preconditioning, so GMRES minimises the
@@ -14,13 +14,21 @@ true residual):
 with :math:`K(q_k)v` *matrix-free* -- the directional derivative of the residual form,
 :math:`T^T\\,\\partial R_b/\\partial w[Tv]`, one vector assembly (``ufl.derivative`` of
 the same residual with a function as direction; 8.6 ms against 193 ms for the matrix at
-40x40).  The inner tolerance is Eisenstat-Walker's
-:math:`\\eta_k = 0.9(\\|R_k\\|/\\|R_{k-1}\\|)^2` (1e-2 for the first correction), an
-inexact Newton method whose outer iteration keeps its rate up to the inner accuracy;
-the correction expected to reach the residual tolerance :math:`\\tau` is solved to
-:math:`10^{-4}\\tau/\\|R_k\\|` (:data:`LAND`, :func:`forcing`).  When a Krylov solve needs more than ``refactor_after``
-iterations, or does not converge, the tangent is assembled and factorized at the current
-iterate and the solve repeated: a new :math:`P`.
+40x40).
+
+Inner tolerances: Eisenstat-Walker's :math:`\\eta_k = 0.9(\\|R_k\\|/\\|R_{k-1}\\|)^2`
+(1e-2 for the first correction), an inexact Newton method whose outer iteration keeps
+its rate up to the inner accuracy; the correction expected to reach the residual
+tolerance :math:`\\tau` is solved to :math:`10^{-4}\\tau/\\|R_k\\|` (:data:`LAND`,
+:func:`forcing`), so the state lands as far below the tolerance as a full Newton step.
+
+When to factorize anew (:meth:`FactorReuse.end_problem`): when the last problem's Krylov
+iterations exceed the running average cost per problem of the factorization's cycle,
+the factorization counted as ``factor_cost`` iterations; also when a Krylov solve fails
+(then at once, at the current iterate).  The decisions count iterations, not seconds,
+and GMRES orthogonalizes by modified Gram-Schmidt, so a run gives the same answers
+every time; :meth:`FactorReuse.snapshot` / :meth:`FactorReuse.restore` carry the
+factorization through a checkpoint.
 
 Stability (the inertia of the tangent, see :mod:`base.stepping`).  Every factorization
 gives the exact number of negative eigenvalues of :math:`K(q_P)` (MUMPS INFOG(12)).
@@ -30,8 +38,9 @@ long as :math:`P + t(K - P) = P(I + t(P^{-1}K - I))` is nonsingular for
 non-positive real axis.  The Ritz values of every GMRES solve estimate that spectrum
 (its extreme, isolated eigenvalues first, which an approaching instability produces);
 :meth:`FactorReuse.suspect` reports a Ritz value with real part below ``ritz_floor``,
-and the callers then factorize at the converged state for the exact count.  An
-instability also makes the Krylov counts grow, which refactorizes by itself.
+and the callers then factorize at the converged state for the exact count.  The
+acceptance test of a load step (:func:`newton.run_stage`) always factorizes at the
+converged state: the exact count, and the factorization of the next step.
 """
 
 from __future__ import annotations
@@ -40,7 +49,6 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-
 
 # The correction that reaches the residual tolerance is solved to LAND times it: the
 # last correction lands well below the tolerance, as a quadratically converging full
@@ -51,10 +59,11 @@ LAND = 1e-4
 
 def forcing(eta: float, norm: float, target: float, options) -> float:
     """The relative tolerance of the next correction: ``eta`` (Eisenstat-Walker's, or
-    the first one's), unless that correction would reach the residual tolerance
-    ``target`` anyway -- then it is the one that lands :data:`LAND` below it."""
+    the first one's), unless that correction may reach the residual tolerance ``target``
+    (its inner accuracy within 100 times it) -- then it is the one that lands
+    :data:`LAND` below it."""
     eta = min(options.eta_first, max(eta, options.eta_min))
-    if eta * norm <= target:
+    if eta * norm <= 100.0 * target:
         eta = max(LAND * target / norm, options.eta_min)
     return min(eta, options.eta_first)
 
@@ -294,7 +303,8 @@ class FactorReuse:
         """Newton from the solver's current state until :math:`\\|R\\|_2 \\le` ``atol``, each
         correction by :meth:`linear_solve`.  Returns (converged, Newton iterations).  A
         non-finite residual, a failed Krylov solve or ``max_it`` corrections are a failure
-        (the state is left where it is: the caller restores it).  Dirichlet values are imposed on the start first.
+        (the state is left where it is: the caller restores it).  Dirichlet values are
+        imposed on the start first.
 
         ``goal = (w, tol, loose)``: converged also when :math:`|w^T R| \\le` ``tol`` and
         :math:`\\|R\\|_2 \\le` ``loose`` (``w``: a PETSc vector, e.g. the adjoint of a
