@@ -44,6 +44,7 @@ import numpy as np
 from dea_fenicsx.base.rssr import rigid_positions
 from dea_fenicsx.design import functionals
 from dea_fenicsx.solve import mechanism, newton, problem
+from dea_fenicsx.solve.reuse import FactorReuse
 
 LOG = logging.getLogger(__name__)  # progress at INFO (the CLI shows it, rank 0)
 
@@ -133,8 +134,6 @@ class StateMap:
 
     def _reuse_at(self, i: int):
         """The kept factorization of load case index ``i`` (made on first use)."""
-        from dea_fenicsx.solve.reuse import FactorReuse
-
         solver = self.solver
         reuses = self.__dict__.setdefault("_reuses", {})
         if i not in reuses:

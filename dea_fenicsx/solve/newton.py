@@ -44,6 +44,7 @@ from dea_fenicsx.base.stepping import (  # noqa: F401  (re-exported for callers)
     step_stage,
 )
 from dea_fenicsx.physics.forms import PlateModel
+from dea_fenicsx.solve.reuse import FactorReuse
 
 
 @dataclass
@@ -332,8 +333,6 @@ class NewtonSolver:
     def enable_reuse(self, options=None):
         """Keep a factorization across solves (:class:`reuse.FactorReuse`): afterwards
         :meth:`solve_reusing` and :meth:`adjoint_solve` use it.  Returns it."""
-        from dea_fenicsx.solve.reuse import FactorReuse
-
         if self.reuse is None:
             self.reuse = FactorReuse(self, options)
         return self.reuse
