@@ -38,6 +38,7 @@ from dea_fenicsx.base.scene import (
     SECTIONS,
     Key,
     Scene,
+    SceneError,
     domain_box,
     mechanism_joints,
 )
@@ -235,6 +236,8 @@ class Plan:
     newton_atol: float | None = _derived()
     integrator: IntegratorSpec = _derived()
     joints: Any = _derived()
+    planar_obstacle: str | None = _derived()
+    subspace: str = _derived()
 
     def __post_init__(self):
         def put(name, value):
@@ -268,6 +271,21 @@ class Plan:
             t_start=d.t_start, t_end=d.t_end, dt=d.dt, max_cuts=d.max_cuts))
         put("joints", mechanism_joints({"mechanism": _thaw(self.mechanism)})
             if self.mechanism.type != "none" else None)
+        obstacle = planar_obstacle(self)
+        put("planar_obstacle", obstacle)
+        choice = self.plate.subspace
+        if choice == "in_plane" and obstacle is not None:
+            raise SceneError(f"plate.subspace: 'in_plane' needs a planar scene, but {obstacle}; "
+                             "use 'auto' or 'full'")
+        put("subspace", "in_plane" if choice == "in_plane" or (
+            choice == "auto" and obstacle is None) else "full")
+        if mat.law == "incompressible" and self.plate.variant != "membrane":
+            raise SceneError("material.law: 'incompressible' needs plate.variant = 'membrane' "
+                             "(the plate's thickness stretch is an unknown: it needs a "
+                             "compressible law)")
+        if self.plate.variant == "membrane" and self.analysis in ("dynamic", "optimize_dynamic"):
+            raise SceneError("plate.variant: the membrane has no mass matrix (static and "
+                             "'optimize' analyses only); use 'ancf' or 'lagrange'")
 
     # ---- construction and replacement ---------------------------------------------------
     @classmethod
@@ -386,6 +404,40 @@ def as_plan(scene_or_plan: Scene | Plan) -> Plan:
 
 
 
+OUT_OF_PLANE = {"ancf": (("r", 2), ("r_x", 2), ("r_y", 2), ("r_z", 0), ("r_z", 1)),
+                "lagrange": (("r", 2), ("r_z", 0), ("r_z", 1)),
+                "membrane": (("r", 2),)}
+"""The (field, component) pairs of each plate variant that vanish on a planar state: the
+mirror image through the mid-plane z -> -z maps r_0.z, r_x.z, r_y.z to minus themselves
+and r_z.x, r_z.y (d.x, d.y) too, so a state symmetric under it has them all zero."""
+
+
+def planar_obstacle(plan: Plan) -> str | None:
+    """Why the scene is not planar, or None if it is.
+
+    A scene is *planar* if its solution is symmetric through the thickness, so that it
+    stays on the in-plane subspace (the out-of-plane coordinates :data:`OUT_OF_PLANE` keep
+    their reference value 0) for the whole analysis: the film is flat (always: the
+    reference mid-plane is the z = 0 plane), every load (point forces, edge tractions) has
+    a zero z component, no boundary condition prescribes a nonzero z displacement, and it
+    is not a [mechanism] (the coupler moves in 3D).  Voltage, prestretch, electrode,
+    dynamics and optimization keep the symmetry (the electrostatic and inertial terms are
+    even in z).  Such a state is a solution of the full problem too: the residual of the
+    out-of-plane rows vanishes by symmetry on the subspace (whether it is *stable* is a
+    separate question, answered by the inertia of the full tangent).  A pure function of
+    the plan.
+    """
+    if plan.mechanism.type != "none":
+        return "a [mechanism] coupler moves in 3D"
+    for i, ld in enumerate(plan.load):
+        if ld.force[2] != 0:
+            return f"load[{i}] has an out-of-plane force component ({ld.force[2]})"
+    for i, bc in enumerate(plan.bc):
+        if bc.displacement[2] != 0:
+            return f"bc[{i}] prescribes an out-of-plane displacement ({bc.displacement[2]} m)"
+    return None
+
+
 def homogeneous_thickness_stretch(stretch: float, mu: float, bulk: float, law: str) -> float:
     """Thickness stretch :math:`\\lambda_3` of an equibiaxial stretch with :math:`S_{33} = 0`.
 
@@ -399,6 +451,8 @@ def homogeneous_thickness_stretch(stretch: float, mu: float, bulk: float, law: s
     """
     from scipy.optimize import brentq
 
+    if law == "incompressible":
+        return 1.0 / (stretch * stretch)
     log_l2 = 2.0 * np.log(stretch)
     lam2 = stretch * stretch
 
@@ -436,8 +490,12 @@ def plate_mesh(scene: Scene | Plan, extra_points=None) -> PlateMesh:
 
 
 def bc_components(variant: str, kind: str, edge: str, listed) -> list[tuple[str, int]]:
-    """(field, component) pairs fixed by a boundary condition of a given kind."""
-    fields = ("r", "r_x", "r_y", "r_z") if variant == "ancf" else ("r", "r_z")
+    """(field, component) pairs fixed by a boundary condition of a given kind.
+
+    The membrane has r only (no director, no gradients): a clamped, pinned or symmetry
+    condition fixes the components of r it names; a 'fixed' condition naming another field
+    is refused (SceneError)."""
+    fields = {"ancf": ("r", "r_x", "r_y", "r_z"), "membrane": ("r",)}.get(variant, ("r", "r_z"))
     if kind == "clamped":
         return [(f, c) for f in fields for c in range(3)]
     if kind == "pinned":
@@ -452,8 +510,13 @@ def bc_components(variant: str, kind: str, edge: str, listed) -> list[tuple[str,
     if kind == "symmetry":
         n = 0 if edge in ("left", "right") else 1
         tangential = "r_y" if n == 0 else "r_x"
-        out = [("r", n), ("r_z", n)]
+        out = [("r", n)] + ([("r_z", n)] if variant != "membrane" else [])
         if variant == "ancf":
             out.append((tangential, n))
         return out
-    return [(c.partition(".")[0], _AXIS[c.partition(".")[2]]) for c in listed]
+    out = [(c.partition(".")[0], _AXIS[c.partition(".")[2]]) for c in listed]
+    bad = [f"{f}" for f, _ in out if f not in fields]
+    if bad:
+        raise SceneError(f"bc.components: the {variant} variant has no field {bad[0]} "
+                         f"(its fields: {', '.join(fields)})")
+    return out

@@ -170,10 +170,21 @@ SECTIONS: dict[str, list[Key]] = {
     ],
     "plate": [
         Key("variant", (str,), "ancf", "-",
-            "Kinematics: the 4-node ANCF plate (quadrilaterals) or the Lagrange director plate.",
-            choices=("ancf", "lagrange")),
-        Key("degree", (int,), 2, "-", "Lagrange variant: order of r0 (d has order - 1).",
+            "Kinematics: the 4-node ANCF plate (quadrilaterals), the Lagrange director plate, "
+            "or a membrane (r0 only, plane stress, the thickness stretch condensed, no "
+            "bending stiffness; static and 'optimize' analyses; docs/model.md).",
+            choices=("ancf", "lagrange", "membrane")),
+        Key("degree", (int,), 2, "-",
+            "Lagrange variant: order of r0 (d has order - 1); membrane: order of r0.",
             check=lambda v: None if 2 <= v <= 4 else "an integer in [2, 4]"),
+        Key("subspace", (str,), "auto", "-",
+            "Unknowns solved for: 'auto' = the in-plane subspace if the scene is planar "
+            "(in-plane loads, no out-of-plane prescribed displacement, no mechanism: the "
+            "out-of-plane coordinates then stay 0 by symmetry and are held there, with the "
+            "same answers as the full plate), else all; 'full' = always all; 'in_plane' = "
+            "the subspace, refused for a non-planar scene.  The choice is logged and written "
+            "to results.json (solver.subspace).",
+            choices=("auto", "full", "in_plane")),
         Key("thickness", _num, REQUIRED, "m",
             "Thickness H of the reference (unstretched, unless prestretch.mode = "
             "'reference') film.",
@@ -187,7 +198,8 @@ SECTIONS: dict[str, list[Key]] = {
     "material": [
         Key("law", (str,), "logJ", "-",
             "Compressibility: 'logJ' (mu/2(I1-3) - mu lnJ + lam/2 ln^2 J) or 'penalty' "
-            "(mu/2(J^-2/3 I1 - 3) + kappa/2 (J-1)^2).", choices=("logJ", "penalty")),
+            "(mu/2(J^-2/3 I1 - 3) + kappa/2 (J-1)^2), or 'incompressible' (mu/2(I1-3) with "
+            "J = 1 exactly: membrane only).", choices=("logJ", "penalty", "incompressible")),
         Key("shear_modulus", _num, REQUIRED, "Pa", "Shear modulus mu.", check=_positive),
         Key("bulk_ratio", _num, 1000.0, "-",
             "lam/mu ('logJ') or kappa/mu ('penalty'); ignored if bulk_modulus is given.",

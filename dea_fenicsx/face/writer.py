@@ -94,7 +94,7 @@ def result_record(outcome, extra: dict | None = None) -> dict:
     space = setup.space
     return results.record(
         solver={"name": "dea-fenicsx", "version": __version__, "dolfinx": dolfinx.__version__,
-                "variant": space.variant},
+                "variant": space.variant, "subspace": space.subspace},
         scene=setup.plan, status=outcome.status, message=outcome.message,
         mesh=(setup.plate_mesh.num_cells, setup.plate_mesh.num_points,
               space.Q.dofmap.index_map.size_global * space.Q.dofmap.index_map_bs),

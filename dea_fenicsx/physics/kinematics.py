@@ -121,11 +121,125 @@ class PlateSpace:
     w: object
     q: object
     T: object
+    frozen: np.ndarray | None = None  # out-of-plane DOFs held at 0 (:meth:`set_subspace`)
+    _T_assembly: object = None  # T without the frozen columns (ANCF on the subspace)
+    _frozen_block: dict | None = None  # work objects of frozen_negative_eigenvalues
 
     @property
     def fields(self):
-        """UFL expressions :math:`(r_0, d)` of the form coefficient."""
+        """UFL expressions :math:`(r_0, d)` of the form coefficient (``d`` is None for the
+        membrane, which has no director)."""
+        if self.variant == "membrane":
+            return self.w, None
         return ufl.split(self.w)
+
+    @property
+    def subspace(self) -> str:
+        """'in_plane' once :meth:`set_subspace` has frozen the out-of-plane DOFs, else 'full'."""
+        return "full" if self.frozen is None else "in_plane"
+
+    def out_of_plane_dofs(self) -> np.ndarray:
+        """Local indices in Q (owned and ghost) of the coordinates that vanish on a planar
+        state (``base.plan.OUT_OF_PLANE``): ANCF r.z, r_x.z, r_y.z, r_z.x, r_z.y (5 of
+        12 per vertex); Lagrange r0.z, d.x, d.y; membrane r0.z."""
+        from dea_fenicsx.base.plan import OUT_OF_PLANE
+
+        tdim = self.mesh.topology.dim
+        dim = 0 if self.variant == "ancf" else tdim
+        im = self.mesh.topology.index_map(dim)
+        ents = np.arange(im.size_local + im.num_ghosts, dtype=np.int32)
+        return np.unique(np.concatenate([self.dofs(f, c, dim, ents)
+                                         for f, c in OUT_OF_PLANE[self.variant]]))
+
+    def _owned_global(self, local: np.ndarray) -> np.ndarray:
+        """Global (unrolled) indices of the owned entries of local Q indices."""
+        im, bs = self.Q.dofmap.index_map, self.Q.dofmap.index_map_bs
+        local = np.asarray(local, dtype=np.int64)
+        local = local[local < im.size_local * bs]
+        return (im.local_range[0] * bs + local).astype(np.int32)
+
+    def _selection(self, local_owned: np.ndarray):
+        """The Q x Q PETSc matrix with a 1 on the diagonal at the given local indices and no
+        entry elsewhere (not even a structural zero)."""
+        from petsc4py import PETSc
+
+        im, bs = self.Q.dofmap.index_map, self.Q.dofmap.index_map_bs
+        n = im.size_local * bs
+        P = PETSc.Mat().createAIJ(((n, None), (n, None)), nnz=(1, 0), comm=self.mesh.comm)
+        for g in self._owned_global(local_owned):
+            P.setValue(int(g), int(g), 1.0)
+        P.assemble()
+        return P
+
+    def set_subspace(self, frozen: np.ndarray | None) -> None:
+        """Hold the local Q DOFs ``frozen`` (owned and ghost; :meth:`out_of_plane_dofs`) at
+        their value 0: the solvers (``solve.newton.NewtonSolver``) add them to their
+        Dirichlet DOFs, and for ANCF the tangent :math:`K = T_r^T K_b T_r` is assembled
+        with :math:`T_r = T P`, :math:`P` the selection of the other DOFs, so the frozen
+        rows and columns of :math:`K` hold no entry at all (its pattern, and MUMPS' fill,
+        are those of the in-plane block; the Dirichlet rows add a diagonal).  On the
+        subspace :math:`T_r q = T q`, so :meth:`prolong` and the residual are unchanged.
+        The Lagrange variant (T = I) only holds them (the pattern stays full).  ``None``:
+        back to the full plate."""
+        if frozen is None:
+            self.frozen, self._T_assembly, self._frozen_block = None, None, None
+            return
+        self.frozen = np.unique(np.asarray(frozen, dtype=np.int32))
+        self._frozen_block = None
+        if self.T is not None:
+            im, bs = self.Q.dofmap.index_map, self.Q.dofmap.index_map_bs
+            keep = np.setdiff1d(np.arange(im.size_local * bs), self.frozen)
+            P = self._selection(keep)
+            self._T_assembly = self.T.matMult(P)
+            P.destroy()
+
+    def frozen_negative_eigenvalues(self, K_form, fixed: np.ndarray) -> int:
+        """Negative eigenvalues of the out-of-plane block :math:`K_{oo}` of the full tangent
+        (its frozen rows and columns less the Dirichlet DOFs ``fixed``, local Q indices),
+        from the form tangent ``K_form`` (:math:`K_{oo} = P_o T^T K_b T P_o`).
+
+        At a planar state the full tangent is block diagonal between the in-plane and the
+        out-of-plane DOFs (the coupling terms are odd in z), so by Sylvester the full
+        plate's inertia is that of the in-plane block plus this one: the wrinkling and
+        buckling modes still count.  MUMPS :math:`LDL^T`, INFOG(12); the factorization's
+        symbolic part is kept between calls.
+        """
+        from petsc4py import PETSc
+
+        if self.frozen is None:
+            return 0
+        blk = self._frozen_block
+        if blk is None:
+            free = np.setdiff1d(self.frozen, np.asarray(fixed, dtype=np.int32))
+            rows = self._owned_global(free)
+            if self.mesh.comm.allreduce(len(rows)) == 0:
+                self._frozen_block = {"empty": True}
+                return 0
+            blk = {"empty": False, "is": PETSc.IS().createGeneral(rows, comm=self.mesh.comm),
+                   "K": None, "sub": None}
+            if self.T is not None:
+                P = self._selection(free)
+                blk["T"] = self.T.matMult(P)
+                P.destroy()
+            ksp = PETSc.KSP().create(self.mesh.comm)
+            ksp.setType("preonly")
+            pc = ksp.getPC()
+            pc.setType("cholesky")
+            pc.setFactorSolverType("mumps")
+            blk["ksp"] = ksp
+            self._frozen_block = blk
+        if blk["empty"]:
+            return 0
+        if self.T is not None:
+            blk["K"] = K_form.PtAP(blk["T"]) if blk["K"] is None else \
+                K_form.PtAP(blk["T"], result=blk["K"])
+            K = blk["K"]
+        else:
+            K = K_form
+        blk["sub"] = K.createSubMatrix(blk["is"], blk["is"], submat=blk["sub"])
+        blk["ksp"].setOperators(blk["sub"])
+        blk["ksp"].setUp()
+        return int(blk["ksp"].getPC().getFactorMatrix().getMumpsInfog(12))
 
     def prolong(self) -> None:
         """Update the form coefficient from the unknowns: :math:`w = T q`."""
@@ -146,9 +260,10 @@ class PlateSpace:
         """:math:`K = T^T K_b T` (reusing ``K_state``'s structure when given)."""
         if self.T is None:
             return K_form
+        T = self.T if self._T_assembly is None else self._T_assembly
         if K_state is None:
-            return K_form.PtAP(self.T)
-        K_form.PtAP(self.T, result=K_state)
+            return K_form.PtAP(T)
+        K_form.PtAP(T, result=K_state)
         return K_state
 
     def set_affine(self, A: np.ndarray, c=(0.0, 0.0, 0.0)) -> None:

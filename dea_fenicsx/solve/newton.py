@@ -81,6 +81,11 @@ class NewtonSolver:
         im, bs = space.Q.dofmap.index_map, space.Q.dofmap.index_map_bs
         n_owned = im.size_local * bs
         bc_dofs = np.unique(np.asarray(bc_dofs, dtype=np.int32))
+        # the in-plane subspace (kinematics.PlateSpace.set_subspace): its frozen DOFs are
+        # held like Dirichlet DOFs, the inertia adds their block's (converged_inertia)
+        self._fixed, self._frozen_negatives = bc_dofs, 0
+        if getattr(space, "frozen", None) is not None:
+            bc_dofs = np.union1d(bc_dofs, space.frozen).astype(np.int32)
         self.bc_local = bc_dofs[bc_dofs < n_owned]
         glob = im.local_to_global(self.bc_local // bs) * bs + self.bc_local % bs
         self.bc_global = np.asarray(glob, dtype=np.int32)
@@ -272,6 +277,9 @@ class NewtonSolver:
         ksp = self.snes.getKSP()
         ksp.setOperators(self.tangent(), self.K)
         ksp.setUp()
+        if getattr(self.model.space, "frozen", None) is not None:  # + the out-of-plane block
+            self._frozen_negatives = self.model.space.frozen_negative_eigenvalues(
+                self.Kb, self._fixed)
         return self.negative_eigenvalues()
 
     def stability_state(self):
@@ -286,7 +294,7 @@ class NewtonSolver:
         """Number of negative eigenvalues of the last factorized tangent (MUMPS inertia)."""
         pc = self.snes.getKSP().getPC()
         try:
-            return int(pc.getFactorMatrix().getMumpsInfog(12))
+            return int(pc.getFactorMatrix().getMumpsInfog(12)) + self._frozen_negatives
         except Exception:  # not factorized yet
             return -1
 

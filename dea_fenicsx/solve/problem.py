@@ -142,6 +142,8 @@ def build(scene: Scene | Plan) -> Setup:
     mu, bulk = plan.mu, plan.bulk
     material = forms.Material(mu, bulk, mat.law, plan.eps, mat.density)
     space = kinematics.plate_space(msh, plate.variant, plate.degree)
+    if plan.subspace == "in_plane":  # planar: hold the out-of-plane coordinates at 0
+        space.set_subspace(space.out_of_plane_dofs())
     el = plan.electrode
     width = plan.heaviside_width(pm)
     edge_loads, point_loads = [], []
@@ -199,6 +201,14 @@ def build(scene: Scene | Plan) -> Setup:
     timings = {"mesh": t1 - t0, "forms": t2 - t1, "setup": time.perf_counter() - t0}
     unknowns = space.Q.dofmap.index_map.size_global * space.Q.dofmap.index_map_bs
     LOG.info(f"mesh: {pm.num_cells} {pm.cell_type} cells, {unknowns} unknowns ({plate.variant})")
+    if space.frozen is not None:
+        n_frozen = msh.comm.allreduce(len(space._owned_global(space.frozen)))
+        LOG.info(f"subspace: in_plane (planar scene; {n_frozen} out-of-plane unknowns held "
+                 f"at 0, plate.subspace = '{plate.subspace}')")
+    else:
+        why = ("plate.subspace = 'full'" if plate.subspace == "full"
+               else f"not planar: {plan.planar_obstacle}")
+        LOG.info(f"subspace: full ({why})")
     sc = plan.solver
     opts = newton.NewtonOptions(rtol=sc.rtol, atol=plan.newton_atol,
                                  max_it=sc.max_iterations, linesearch=sc.linesearch)
