@@ -38,7 +38,7 @@ so the deformation gradient is :math:`F = [\\partial_x r_0 + z \\partial_x d,\\;
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import basix
 import basix.ufl
@@ -124,6 +124,7 @@ class PlateSpace:
     frozen: np.ndarray | None = None  # out-of-plane DOFs held at 0 (:meth:`set_subspace`)
     _T_assembly: object = None  # T without the frozen columns (ANCF on the subspace)
     _frozen_block: dict | None = None  # work objects of frozen_negative_eigenvalues
+    _products: dict = field(default_factory=dict)  # restrict_matrix: result -> T_r^T K_b T_r
 
     @property
     def fields(self):
@@ -260,10 +261,35 @@ class PlateSpace:
         """:math:`K = T^T K_b T` (reusing ``K_state``'s structure when given)."""
         if self.T is None:
             return K_form
-        T = self.T if self._T_assembly is None else self._T_assembly
+        if self._T_assembly is not None:
+            return self._restrict_subspace(K_form, K_state)
         if K_state is None:
-            return K_form.PtAP(T)
-        K_form.PtAP(T, result=K_state)
+            return K_form.PtAP(self.T)
+        K_form.PtAP(self.T, result=K_state)
+        return K_state
+
+    def _restrict_subspace(self, K_form, K_state):
+        """:math:`K = T_r^T K_b T_r` on the subspace, with a structural (zero) diagonal at the
+        frozen DOFs, so that their Dirichlet rows need no new entry (inserting ~5 entries
+        per vertex into an assembled AIJ matrix reallocates it again and again: 9 s on
+        40 x 40 cells).  The product :math:`T_r^T K_b T_r` itself is kept per result
+        matrix (PETSc reuses its symbolic part) and added to it."""
+        from petsc4py import PETSc
+
+        subset = PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN
+        if K_state is None:
+            K_pt = K_form.PtAP(self._T_assembly)
+            D = self._selection(self.frozen)
+            K = K_pt.duplicate(copy=True)
+            K.axpy(1.0, D, structure=PETSc.Mat.Structure.DIFFERENT_NONZERO_PATTERN)
+            K.axpy(-1.0, D, structure=subset)
+            D.destroy()
+            self._products[K.handle] = K_pt
+            return K
+        K_pt = self._products[K_state.handle]
+        K_form.PtAP(self._T_assembly, result=K_pt)
+        K_state.zeroEntries()
+        K_state.axpy(1.0, K_pt, structure=subset)
         return K_state
 
     def set_affine(self, A: np.ndarray, c=(0.0, 0.0, 0.0)) -> None:
