@@ -252,7 +252,8 @@ class Plan:
         put("thickness", H)
         mu = mat.shear_modulus
         put("mu", mu)
-        put("bulk", mat.bulk_modulus if mat.bulk_modulus >= 0 else mat.bulk_ratio * mu)
+        put("bulk", 0.0 if mat.law == "incompressible" else
+            mat.bulk_modulus if mat.bulk_modulus >= 0 else mat.bulk_ratio * mu)
         put("eps", mat.relative_permittivity * EPS0)
         put("reference_probes", tuple((p.name, (p.at[0] / lam_p, p.at[1] / lam_p))
                                       for p in self.probe))

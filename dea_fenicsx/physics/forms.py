@@ -55,8 +55,9 @@ class PlateModel:
     Attributes created in ``__post_init__``: ``voltage`` and ``load_factor``
     (``fem.Constant``, change them between solves), ``phi`` (degree-1 Lagrange level
     set, ``None`` = electrode everywhere), the compiled forms ``residual_form``,
-    ``tangent_form``, ``energy_forms`` (dict: elastic, electric, external), and the
-    nodal force vector ``point_force`` on Q (scaled by the load factor).
+    ``tangent_form`` (and, compiled on first use, ``energy_forms`` -- dict: elastic,
+    electric, external -- and ``electrode_area_form``), and the nodal force vector
+    ``point_force`` on Q (scaled by the load factor).
     """
 
     space: kinematics.PlateSpace
@@ -91,11 +92,15 @@ class PlateModel:
 
         r0, d = self.space.fields
         e_nom = self.voltage / self.H
-        W_el, W_es = 0, 0
-        for z, wz in kinematics.thickness_rule(self.H, self.thickness_points):
-            F = kinematics.deformation_gradient(r0, d, z)
-            W_el += wz * material.neo_hookean(F, self._mu, self._bulk, mat.law)
-            W_es += wz * material.electrostatic_enthalpy(F, self._eps, e_nom)
+        if self.space.variant == "membrane":
+            W_el, W_es = self._membrane_energy(r0, h_e, e_nom)
+        else:
+            W_el, W_es = 0, 0
+            for z, wz in kinematics.thickness_rule(self.H, self.thickness_points):
+                F = kinematics.deformation_gradient(r0, d, z)
+                W_el += wz * material.neo_hookean(F, self._mu, self._bulk, mat.law)
+                W_es += wz * material.electrostatic_enthalpy(F, self._eps, e_nom)
+            self._detF = lambda z: ufl.det(kinematics.deformation_gradient(r0, d, z))
         md = {"quadrature_degree": self.quadrature_degree}
         dx = ufl.Measure("dx", domain=msh, metadata=md)
 
@@ -125,17 +130,67 @@ class PlateModel:
         self._Pi_ufl, self._R_ufl, self._W_es_ufl = Pi, R, W_es
         self.residual_form = fem.form(R)
         self.tangent_form = fem.form(ufl.derivative(R, self.space.w, du))
-        self.energy_forms = {"elastic": fem.form(W_el * dx),
-                             "electric": fem.form(h_e * W_es * dx)}
+        self._energy_ufl = {"elastic": W_el * dx, "electric": h_e * W_es * dx}
         if tags:
-            self.energy_forms["external"] = fem.form(-ext)
-        self.electrode_area_form = fem.form(h_e * dx)
+            self._energy_ufl["external"] = -ext
+        self._area_ufl = h_e * dx
+        self._energy_forms = self._electrode_area_form = None  # compiled on first use
         self.point_force = self._point_force_vector()
         self._min_J_expr = None  # compiled on the first call of min_jacobian
         q_ref = self.point_force.duplicate()
         q_ref.array[:] = self.space.affine_values(np.eye(3))[: len(q_ref.array)]
         self._f_dot_q_ref = self.point_force.dot(q_ref)
         q_ref.destroy()
+
+    def _membrane_energy(self, r0, h_e, e_nom):
+        """Elastic and electrostatic energy densities per reference area of the membrane,
+        :math:`H\\,W_m(F)` and :math:`H\\,\\Omega_e(F)` with :math:`F = [a_1, a_2,
+        \\lambda_3 n]` and the thickness stretch condensed by plane stress
+        (:func:`material.plane_stress_stretch` of the electrode's total density
+        :math:`W_m + h_e \\Omega_e`); sets ``thickness_stretch`` (UFL :math:`\\lambda_3`),
+        ``normal_stress`` (UFL :math:`\\lambda_3 \\partial\\Omega/\\partial\\lambda_3` [Pa]
+        left by the condensation: 0 up to its error) and the det F check of
+        :meth:`min_jacobian`."""
+        law = self.material.law
+        a1, a2, _, j = kinematics.membrane_frame(r0)
+        tr_a = ufl.dot(a1, a1) + ufl.dot(a2, a2)
+
+        def omega(l3):  # C = a (+) l3^2 (n is normal to a1, a2): I1 = tr a + l3^2, J = l3 j
+            J = l3 * j
+            return (material.neo_hookean_invariants(tr_a + l3 * l3, J, self._mu, self._bulk, law)
+                    + h_e * material.electrostatic_enthalpy_invariants(j * j, J, self._eps,
+                                                                        e_nom))
+
+        l3 = material.plane_stress_stretch(omega, j, law)
+        lv = ufl.variable(l3)
+        self.thickness_stretch = l3
+        self.normal_stress = l3 * ufl.diff(omega(lv), lv) if law != "incompressible" else 0.0
+        # det F = lam3 j > 0 by construction; lam3 (a1 x a2).e_z turns negative when the
+        # film folds over (an inverted element of a film over its reference plane)
+        self._detF = lambda _z: l3 * ufl.cross(a1, a2)[2]
+        J = l3 * j
+        return (self.H * material.neo_hookean_invariants(tr_a + l3 * l3, J, self._mu, self._bulk,
+                                                         law),
+                self.H * material.electrostatic_enthalpy_invariants(j * j, J, self._eps, e_nom))
+
+    @property
+    def energy_forms(self) -> dict:
+        """The compiled energy forms (elastic, electric, external if edge loads), compiled on
+        first use (a scene that never asks for its energies compiles none)."""
+        import dolfinx.fem as fem
+
+        if self._energy_forms is None:
+            self._energy_forms = {k: fem.form(f) for k, f in self._energy_ufl.items()}
+        return self._energy_forms
+
+    @property
+    def electrode_area_form(self):
+        """The compiled form of the electrode area, compiled on first use."""
+        import dolfinx.fem as fem
+
+        if self._electrode_area_form is None:
+            self._electrode_area_form = fem.form(self._area_ufl)
+        return self._electrode_area_form
 
     def _point_force_vector(self):
         """Nodal force vector on Q for the point loads (at mesh vertices)."""
@@ -181,8 +236,7 @@ class PlateModel:
         msh = self.space.mesh
         if self._min_J_expr is None:
             z = fem.Constant(msh, 0.0)
-            r0, d = self.space.fields
-            J = ufl.det(kinematics.deformation_gradient(r0, d, z))
+            J = self._detF(z)
             pts, _ = basix.make_quadrature(msh.basix_cell(), self.quadrature_degree)
             self._min_J_expr = (fem.Expression(J, pts), z)
         expr, z = self._min_J_expr

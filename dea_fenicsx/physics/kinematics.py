@@ -90,6 +90,19 @@ def deformation_gradient(r0, d, z):
                           for i in range(3)])
 
 
+def membrane_frame(r0):
+    """Tangent vectors, unit normal and area stretch of the current mid-surface:
+    :math:`a_\\alpha = \\partial_\\alpha r_0`, :math:`j = |a_1 \\times a_2|`,
+    :math:`n = a_1 \\times a_2 / j` (the reference is the flat z = 0 plane, so :math:`j` is
+    the area stretch)."""
+    g = ufl.grad(r0)
+    a1 = ufl.as_vector([g[i, 0] for i in range(3)])
+    a2 = ufl.as_vector([g[i, 1] for i in range(3)])
+    c = ufl.cross(a1, a2)
+    j = ufl.sqrt(ufl.dot(c, c))
+    return a1, a2, c / j, j
+
+
 def thickness_rule(H: float, n: int) -> list[tuple[float, float]]:
     """Gauss-Legendre points and weights :math:`(z_g, w_g)` on :math:`[-H/2, H/2]`.
 
@@ -310,6 +323,8 @@ class PlateSpace:
             blocks[:, 3:6] = A[:, 0]
             blocks[:, 6:9] = A[:, 1]
             blocks[:, 9:12] = A[:, 2]
+        elif self.variant == "membrane":
+            self.q.interpolate(lambda x: A[:, :2] @ x[:2] + c[:, None])
         else:
             self.q.sub(0).interpolate(
                 lambda x: A[:, :2] @ x[:2] + c[:, None])
@@ -341,10 +356,11 @@ class PlateSpace:
         n_owned = msh.topology.index_map(tdim).size_local
         values = np.zeros((len(pts), 3))
         found = np.zeros(len(pts))
-        r0 = self.w.sub(0).collapse() if self.variant == "lagrange" else None
+        r0 = {"lagrange": lambda: self.w.sub(0).collapse(), "membrane": lambda: self.w,
+              "ancf": lambda: None}[self.variant]()
 
         def value(x, c):
-            if self.variant == "lagrange":
+            if self.variant != "ancf":
                 return r0.eval(x, np.array([c], dtype=np.int32))
             X = msh.geometry.cmaps[0].pull_back(x[None, :2],
                                                 msh.geometry.x[msh.geometry.dofmaps[0][c], :2])
@@ -411,6 +427,10 @@ class PlateSpace:
         self.mesh.topology.create_connectivity(dim, self.mesh.topology.dim)
         if self.variant == "ancf":
             sub = self.Q.sub(3 * FIELDS[field] + comp)
+        elif self.variant == "membrane":
+            if field != "r":
+                raise ValueError(f"field '{field}' is not an unknown of the membrane (r only)")
+            sub = self.Q.sub(comp)
         else:
             if field not in ("r", "r_z"):
                 raise ValueError(f"field '{field}' is not an unknown of the Lagrange variant")
@@ -493,7 +513,14 @@ def plate_space(mesh, variant: str = "ancf", degree: int = 2) -> PlateSpace:
         W = fem.functionspace(mesh, basix.ufl.mixed_element([e0, e1]))
         w = fem.Function(W)
         space = PlateSpace(variant, mesh, W, W, w, w, None)
+    elif variant == "membrane":
+        if degree < 1:
+            raise ValueError("the membrane needs degree >= 1")
+        W = fem.functionspace(mesh, basix.ufl.element("Lagrange", cell, degree, shape=(3,)))
+        w = fem.Function(W)
+        space = PlateSpace(variant, mesh, W, W, w, w, None)
     else:
-        raise ValueError(f"unknown plate variant '{variant}' (expected 'ancf' or 'lagrange')")
+        raise ValueError(f"unknown plate variant '{variant}' (expected 'ancf', 'lagrange' or "
+                         "'membrane')")
     space.set_affine(np.eye(3))
     return space

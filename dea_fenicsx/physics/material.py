@@ -16,7 +16,13 @@ from __future__ import annotations
 
 import ufl
 
-LAWS = ("logJ", "penalty")
+LAWS = ("logJ", "penalty", "incompressible")
+
+PLANE_STRESS_ITERATIONS = 3
+"""Newton iterations of :func:`plane_stress_stretch` (unrolled in UFL).  From the
+incompressible start the error of :math:`s = \\ln\\lambda_3` is O(stress / bulk) and is
+squared by each iteration (measured in tests/test_membrane.py: the normal stress left is
+at round-off for the scenes' bulk ratios)."""
 
 
 def neo_hookean(F, mu, bulk, law: str = "logJ"):
@@ -25,15 +31,23 @@ def neo_hookean(F, mu, bulk, law: str = "logJ"):
     * ``logJ``: :math:`\\frac{\\mu}{2}(I_1 - 3) - \\mu \\ln J + \\frac{\\lambda}{2} (\\ln J)^2`
       (``bulk`` is the Lame constant :math:`\\lambda`);
     * ``penalty``: :math:`\\frac{\\mu}{2}(J^{-2/3} I_1 - 3) + \\frac{\\kappa}{2}(J - 1)^2`
-      (``bulk`` is the penalty modulus :math:`\\kappa`).
+      (``bulk`` is the penalty modulus :math:`\\kappa`);
+    * ``incompressible``: :math:`\\frac{\\mu}{2}(I_1 - 3)`, for an F with
+      :math:`\\det F = 1` built in (the membrane's :math:`\\lambda_3 = 1/j`; ``bulk`` unused).
     """
     C = F.T * F
-    I1 = ufl.tr(C)
-    J = ufl.det(F)
+    return neo_hookean_invariants(ufl.tr(C), ufl.det(F), mu, bulk, law)
+
+
+def neo_hookean_invariants(I1, J, mu, bulk, law: str = "logJ"):
+    """:func:`neo_hookean` as a function of :math:`I_1 = \\operatorname{tr} C` and
+    :math:`J = \\det F`."""
     if law == "logJ":
         return mu / 2 * (I1 - 3) - mu * ufl.ln(J) + bulk / 2 * ufl.ln(J) ** 2
     if law == "penalty":
         return mu / 2 * (J ** (-2.0 / 3.0) * I1 - 3) + bulk / 2 * (J - 1) ** 2
+    if law == "incompressible":  # only with J = 1 built into F (the membrane)
+        return mu / 2 * (I1 - 3)
     raise ValueError(f"unknown compressibility law '{law}' (expected one of {LAWS})")
 
 
@@ -48,9 +62,40 @@ def electrostatic_enthalpy(F, eps, e_nominal):
     a1 = ufl.as_vector([F[i, 0] for i in range(3)])
     a2 = ufl.as_vector([F[i, 1] for i in range(3)])
     n = ufl.cross(a1, a2)
-    return -eps / 2 * e_nominal**2 * ufl.dot(n, n) / ufl.det(F)
+    return electrostatic_enthalpy_invariants(ufl.dot(n, n), ufl.det(F), eps, e_nominal)
+
+
+def electrostatic_enthalpy_invariants(area2, J, eps, e_nominal):
+    """:func:`electrostatic_enthalpy` as a function of :math:`|F e_1 \\times F e_2|^2` and
+    :math:`J`: :math:`-\\frac{\\varepsilon}{2} e^2\\, \\mathrm{area2} / J`."""
+    return -eps / 2 * e_nominal**2 * area2 / J
 
 
 def lame_from_young(E: float, nu: float) -> tuple[float, float]:
     """Shear modulus and Lame constant :math:`(\\mu, \\lambda)` from Young's modulus and Poisson."""
     return E / (2 * (1 + nu)), E * nu / ((1 + nu) * (1 - 2 * nu))
+
+
+def plane_stress_stretch(omega, j, law: str, iterations: int = PLANE_STRESS_ITERATIONS):
+    """The thickness stretch :math:`\\lambda_3` of plane stress, as a UFL expression.
+
+    ``omega(lam3)`` is the energy density :math:`\\Omega(a, \\lambda_3)` at the current
+    in-plane metric (elastic plus electrostatic enthalpy; written in the invariants
+    :math:`I_1 = \\operatorname{tr} a + \\lambda_3^2`, :math:`J = \\lambda_3 j`, so that the
+    unrolled iterations are small scalar expressions), ``j`` the area stretch.
+    ``incompressible``: :math:`\\lambda_3 = 1/j` (:math:`J = 1`).  Otherwise the root of
+    the zero normal-stress condition :math:`g(s) = \\partial\\Omega/\\partial s = \\lambda_3
+    \\partial\\Omega/\\partial\\lambda_3 = 0`, :math:`s = \\ln\\lambda_3`, by ``iterations``
+    Newton steps :math:`s_{k+1} = s_k - g(s_k)/g'(s_k)` from :math:`s_0 = -\\ln j`, unrolled
+    in UFL (:math:`g, g'` by ``ufl.diff``), so the condensed energy
+    :math:`\\Omega(a, \\lambda_3(a))` stays one UFL expression whose ``ufl.derivative`` is
+    exact.  The derivation and the error: docs/model.md (membrane).
+    """
+    if law == "incompressible":
+        return 1 / j
+    s = -ufl.ln(j)
+    for _ in range(iterations):
+        sv = ufl.variable(s)
+        g = ufl.diff(omega(ufl.exp(sv)), sv)
+        s = s - g / ufl.diff(g, sv)
+    return ufl.exp(s)

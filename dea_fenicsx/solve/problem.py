@@ -336,7 +336,8 @@ def nodal_fields(setup: Setup) -> dict[str, np.ndarray] | None:
         n = V1.dofmap.index_map.size_local
         r0, d = space.fields
         out = {}
-        for name, expr in (("position", r0), ("r_z", d)):
+        for name, expr in (("position", r0), ("r_z", d)) if d is not None else \
+                (("position", r0),):
             f = fem.Function(V1)
             f.interpolate(fem.Expression(expr, V1.element.interpolation_points))
             out[name] = f.x.array.reshape(-1, 3)[:n]
