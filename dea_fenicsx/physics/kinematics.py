@@ -215,8 +215,10 @@ class PlateSpace:
         At a planar state the full tangent is block diagonal between the in-plane and the
         out-of-plane DOFs (the coupling terms are odd in z), so by Sylvester the full
         plate's inertia is that of the in-plane block plus this one: the wrinkling and
-        buckling modes still count.  MUMPS :math:`LDL^T`, INFOG(12); the factorization's
-        symbolic part is kept between calls.
+        buckling modes still count.  MUMPS :math:`LDL^T`, INFOG(12), with null-pivot
+        detection (ICNTL(24) = 1: the zero block of a stress-free membrane has no negative
+        eigenvalue, and round-off must not invent one); the factorization's symbolic part
+        is kept between calls.
         """
         from petsc4py import PETSc
 
@@ -251,8 +253,14 @@ class PlateSpace:
         else:
             K = K_form
         blk["sub"] = K.createSubMatrix(blk["is"], blk["is"], submat=blk["sub"])
-        blk["ksp"].setOperators(blk["sub"])
-        blk["ksp"].setUp()
+        ksp = blk["ksp"]
+        ksp.setOperators(blk["sub"])
+        if not blk.get("icntl"):  # null pivots (a stress-free membrane's zero block) are
+            pc = ksp.getPC()       # detected as such, not counted as negative ones
+            pc.setFactorSetUpSolverType()
+            pc.getFactorMatrix().setMumpsIcntl(24, 1)
+            blk["icntl"] = True
+        ksp.setUp()
         return int(blk["ksp"].getPC().getFactorMatrix().getMumpsInfog(12))
 
     def prolong(self) -> None:

@@ -1,0 +1,165 @@
+"""Planar scenes on their in-plane subspace (``plate.subspace``).
+
+A planar scene (in-plane loads, no out-of-plane prescribed displacement, no mechanism)
+stays on the subspace where the out-of-plane coordinates are 0; holding them there must
+give the full plate's answers to round-off (probes, energies, the pull-in voltage) and the
+same stability verdicts: at a planar state the full tangent is block diagonal, so its
+inertia is the in-plane block's plus the out-of-plane block's, which is counted too.
+"""
+
+import copy
+import json
+import logging
+import sys
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dea_fenicsx.base import scene
+from dea_fenicsx.base.plan import as_plan, homogeneous_thickness_stretch
+from dea_fenicsx.solve import newton, problem
+
+ROOT = Path(__file__).parent.parent
+SCENES = sorted((ROOT / "demos" / "scenes").glob("*.toml"))
+NOT_PLANAR = {"cantilever": "load[0]", "rssr_dynamic": "mechanism",
+              "rssr_optimize": "mechanism", "rssr_optimize_b": "mechanism"}
+sys.path.insert(0, str(Path(__file__).parent))
+from test_equibiaxial import PHI_SCALE, membrane_scene  # noqa: E402
+
+
+def _raw(name: str) -> dict:
+    return tomllib.loads((ROOT / "demos" / "scenes" / f"{name}.toml").read_text())
+
+
+@pytest.mark.parametrize("path", SCENES, ids=lambda p: p.stem)
+def test_detection_on_every_shipped_scene(path):
+    plan = as_plan(scene.load(path))
+    if path.stem in NOT_PLANAR:
+        assert NOT_PLANAR[path.stem] in plan.planar_obstacle
+        assert plan.subspace == "full"
+    else:
+        assert plan.planar_obstacle is None, plan.planar_obstacle
+        assert plan.subspace == "in_plane"
+
+
+def test_detection_rules():
+    raw = membrane_scene("penalty", 0.3)
+    assert as_plan(scene.validate(raw)).subspace == "in_plane"
+    z_load = copy.deepcopy(raw)
+    z_load["load"] = [{"type": "edge", "edge": "right", "force": [1.0, 0.0, 0.0]},
+                      {"type": "point", "at": [0.01, 0.01], "force": [0.0, 0.0, 1e-3]}]
+    assert "load[1]" in as_plan(scene.validate(z_load)).planar_obstacle
+    z_disp = copy.deepcopy(raw)
+    z_disp["bc"][0]["displacement"] = [0.0, 0.0, 1e-4]
+    assert "bc[0]" in as_plan(scene.validate(z_disp)).planar_obstacle
+    forced = copy.deepcopy(raw)
+    forced["plate"]["subspace"] = "full"
+    assert as_plan(scene.validate(forced)).subspace == "full"
+
+
+def test_in_plane_is_refused_for_a_non_planar_scene(tmp_path):
+    raw = _raw("cantilever")
+    raw["plate"]["subspace"] = "in_plane"
+    with pytest.raises(scene.SceneError, match=r"plate\.subspace: 'in_plane' needs a planar "
+                       r"scene, but load\[0\] has an out-of-plane force"):
+        as_plan(scene.validate(raw))
+    from test_cli import _write_scene, cli
+
+    proc = cli("run", _write_scene(tmp_path / "c.toml", raw), "--out", tmp_path / "out", code=2)
+    assert "plate.subspace" in proc.stdout + proc.stderr
+
+
+def _run(raw, subspace):
+    raw = copy.deepcopy(raw)
+    raw["plate"]["subspace"] = subspace
+    setup = problem.build(scene.validate(raw))
+    assert setup.space.subspace == subspace
+    return setup, problem.solve(setup)
+
+
+def _same(full, sub, rtol=1e-10):
+    assert full.status == sub.status
+    for name, p in full.probes.items():
+        a, b = np.array(p["displacement"]), np.array(sub.probes[name]["displacement"])
+        assert np.abs(a - b).max() <= rtol * np.abs(a).max(), (name, a, b)
+    for key, value in full.energies.items():
+        assert abs(value - sub.energies[key]) <= rtol * abs(value) + 1e-300, key
+    for ra, rb in zip(full.stage_results, sub.stage_results, strict=True):
+        assert [s.newton_iterations for s in ra.steps] == [s.newton_iterations for s in rb.steps]
+        assert [s.negative_eigenvalues for s in ra.steps] == \
+            [s.negative_eigenvalues for s in rb.steps]
+        assert [s.s for s in ra.steps] == [s.s for s in rb.steps]
+
+
+def test_planar_dea_same_answers_as_the_full_plate():
+    """Prestretch stage, partial (level-set) electrode, pinned frame: the probes and energies
+    of the subspace agree with the full plate to 1e-10, step by step."""
+    raw = _raw("planar_dea")
+    raw["geometry"]["divisions"] = [10, 10]
+    raw["electrode"]["heaviside_width"] = 4e-3
+    raw["voltage"]["steps"] = 4
+    raw["output"] = {"figures": [], "fields": False}
+    _, full = _run(raw, "full")
+    _, sub = _run(raw, "in_plane")
+    assert full.status == "converged"
+    assert full.probes["O"]["displacement"][0] > 1e-4
+    _same(full, sub)
+
+
+@pytest.mark.parametrize("variant", ["ancf", "lagrange"])
+def test_pull_in_voltage_same_as_the_full_plate(variant):
+    """Above pull-in the equibiaxial film stops at the limit point: the same status, last
+    converged voltage and step history on the subspace as on the full plate."""
+    raw = membrane_scene("penalty", 0.70, 6, variant)
+    _, full = _run(raw, "full")
+    _, sub = _run(raw, "in_plane")
+    assert full.status == "electromechanical_instability", full.message
+    v_full, v_sub = full.stage_results[-1].steps[-1].voltage, sub.stage_results[-1].steps[-1].voltage
+    assert abs(v_full - v_sub) <= 1e-10 * v_full
+    assert 0.68 < v_full / PHI_SCALE < 0.6875
+    _same(full, sub)
+
+
+def test_inertia_counts_the_out_of_plane_block():
+    """A compressed flat plate (pinned frame, 10 % equibiaxial shortening, thin and
+    compressible so that its bending stiffness is small) has buckling modes: negative
+    eigenvalues of the out-of-plane block only.  The subspace solver counts the same number
+    as the full plate's factorization."""
+    raw = _raw("planar_dea")
+    raw["geometry"]["divisions"] = [8, 8]
+    raw["plate"]["thickness"] = 2e-4
+    raw["material"]["bulk_ratio"] = 1.0
+    raw["prestretch"] = {"mode": "none"}
+    raw["electrode"] = {"type": "full"}
+    raw["output"] = {"figures": [], "fields": False}
+    counts = {}
+    for sub in ("full", "in_plane"):
+        r = copy.deepcopy(raw)
+        r["plate"]["subspace"] = sub
+        setup = problem.build(scene.validate(r))
+        plan = setup.plan  # the homogeneous plane-stress state of the shortened film
+        l3 = homogeneous_thickness_stretch(0.9, plan.mu, plan.bulk, "logJ")
+        setup.space.set_affine(np.diag([0.9, 0.9, l3]))
+        solver = newton.NewtonSolver(setup.model, setup.bc_dofs)
+        counts[sub] = (solver.converged_inertia(), solver.negative_eigenvalues())
+    assert counts["full"][0] > 0
+    assert counts["in_plane"] == counts["full"]
+
+
+def test_choice_in_results_and_log(caplog):
+    from dea_fenicsx.face import writer
+
+    raw = membrane_scene("penalty", 0.3, 2)
+    for sub in ("auto", "full"):
+        r = copy.deepcopy(raw)
+        r["plate"]["subspace"] = sub
+        caplog.clear()
+        with caplog.at_level(logging.INFO, logger="dea_fenicsx"):
+            setup = problem.build(scene.validate(r))
+        expected = "in_plane" if sub == "auto" else "full"
+        assert any(rec.levelno == logging.INFO and rec.getMessage().startswith(
+            f"subspace: {expected}") for rec in caplog.records), caplog.text
+        record = writer.result_record(problem.solve(setup))
+        assert json.loads(json.dumps(record))["solver"]["subspace"] == expected
