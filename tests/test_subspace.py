@@ -116,7 +116,8 @@ def test_pull_in_voltage_same_as_the_full_plate(variant):
     _, full = _run(raw, "full")
     _, sub = _run(raw, "in_plane")
     assert full.status == "electromechanical_instability", full.message
-    v_full, v_sub = full.stage_results[-1].steps[-1].voltage, sub.stage_results[-1].steps[-1].voltage
+    v_full = full.stage_results[-1].steps[-1].voltage
+    v_sub = sub.stage_results[-1].steps[-1].voltage
     assert abs(v_full - v_sub) <= 1e-10 * v_full
     assert 0.68 < v_full / PHI_SCALE < 0.6875
     _same(full, sub)
