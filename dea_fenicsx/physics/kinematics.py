@@ -136,6 +136,7 @@ class PlateSpace:
     T: object
     frozen: np.ndarray | None = None  # out-of-plane DOFs held at 0 (:meth:`set_subspace`)
     _T_assembly: object = None  # T without the frozen columns (ANCF on the subspace)
+    _frozen_free: np.ndarray | None = None  # frozen DOFs that no Dirichlet condition holds
     _frozen_block: dict | None = None  # work objects of frozen_negative_eigenvalues
     _products: dict = field(default_factory=dict)  # restrict_matrix: result -> T_r^T K_b T_r
 
@@ -185,20 +186,22 @@ class PlateSpace:
         P.assemble()
         return P
 
-    def set_subspace(self, frozen: np.ndarray | None) -> None:
-        """Hold the local Q DOFs ``frozen`` (owned and ghost; :meth:`out_of_plane_dofs`) at
-        their value 0: the solvers (``solve.newton.NewtonSolver``) add them to their
-        Dirichlet DOFs, and for ANCF the tangent :math:`K = T_r^T K_b T_r` is assembled
-        with :math:`T_r = T P`, :math:`P` the selection of the other DOFs, so the frozen
-        rows and columns of :math:`K` hold no entry at all (its pattern, and MUMPS' fill,
-        are those of the in-plane block; the Dirichlet rows add a diagonal).  On the
-        subspace :math:`T_r q = T q`, so :meth:`prolong` and the residual are unchanged.
-        The Lagrange variant (T = I) only holds them (the pattern stays full).  ``None``:
-        back to the full plate."""
+    def set_subspace(self, frozen: np.ndarray | None, fixed: np.ndarray = ()) -> None:
+        """Hold the local Q DOFs ``frozen`` (owned and ghost; :meth:`out_of_plane_dofs`) at their
+        value 0 (``fixed``: the scene's Dirichlet DOFs, which the out-of-plane block of
+        :meth:`frozen_negative_eigenvalues` leaves out): the solvers
+        (``solve.newton.NewtonSolver``) add them to their Dirichlet DOFs, and for ANCF the tangent
+        :math:`K = T_r^T K_b T_r` is assembled with :math:`T_r = T P`, :math:`P` the selection of
+        the other DOFs, so the frozen rows and columns of :math:`K` hold no entry at all (its
+        pattern, and MUMPS' fill, are those of the in-plane block; the Dirichlet rows add a
+        diagonal).  On the subspace :math:`T_r q = T q`, so :meth:`prolong` and the residual are
+        unchanged.  The Lagrange variant (T = I) only holds them (the pattern stays full).
+        ``None``: back to the full plate."""
         if frozen is None:
             self.frozen, self._T_assembly, self._frozen_block = None, None, None
             return
         self.frozen = np.unique(np.asarray(frozen, dtype=np.int32))
+        self._frozen_free = np.setdiff1d(self.frozen, np.asarray(fixed, dtype=np.int32))
         self._frozen_block = None
         if self.T is not None:
             im, bs = self.Q.dofmap.index_map, self.Q.dofmap.index_map_bs
@@ -207,10 +210,11 @@ class PlateSpace:
             self._T_assembly = self.T.matMult(P)
             P.destroy()
 
-    def frozen_negative_eigenvalues(self, K_form, fixed: np.ndarray) -> int:
+    def frozen_negative_eigenvalues(self, K_form) -> int:
         """Negative eigenvalues of the out-of-plane block :math:`K_{oo}` of the full tangent
-        (its frozen rows and columns less the Dirichlet DOFs ``fixed``, local Q indices),
-        from the form tangent ``K_form`` (:math:`K_{oo} = P_o T^T K_b T P_o`).
+        (its frozen rows and columns less the scene's Dirichlet DOFs given to
+        :meth:`set_subspace`), from the form tangent ``K_form``
+        (:math:`K_{oo} = P_o T^T K_b T P_o`).
 
         At a planar state the full tangent is block diagonal between the in-plane and the
         out-of-plane DOFs (the coupling terms are odd in z), so by Sylvester the full
@@ -226,7 +230,7 @@ class PlateSpace:
             return 0
         blk = self._frozen_block
         if blk is None:
-            free = np.setdiff1d(self.frozen, np.asarray(fixed, dtype=np.int32))
+            free = self._frozen_free
             rows = self._owned_global(free)
             if self.mesh.comm.allreduce(len(rows)) == 0:
                 self._frozen_block = {"empty": True}

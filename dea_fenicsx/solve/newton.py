@@ -83,7 +83,7 @@ class NewtonSolver:
         bc_dofs = np.unique(np.asarray(bc_dofs, dtype=np.int32))
         # the in-plane subspace (kinematics.PlateSpace.set_subspace): its frozen DOFs are
         # held like Dirichlet DOFs, the inertia adds their block's (converged_inertia)
-        self._fixed, self._frozen_negatives = bc_dofs, 0
+        self._frozen_negatives = 0
         if getattr(space, "frozen", None) is not None:
             bc_dofs = np.union1d(bc_dofs, space.frozen).astype(np.int32)
         self.bc_local = bc_dofs[bc_dofs < n_owned]
@@ -278,8 +278,7 @@ class NewtonSolver:
         ksp.setOperators(self.tangent(), self.K)
         ksp.setUp()
         if getattr(self.model.space, "frozen", None) is not None:  # + the out-of-plane block
-            self._frozen_negatives = self.model.space.frozen_negative_eigenvalues(
-                self.Kb, self._fixed)
+            self._frozen_negatives = self.model.space.frozen_negative_eigenvalues(self.Kb)
         return self.negative_eigenvalues()
 
     def stability_state(self):
@@ -291,7 +290,9 @@ class NewtonSolver:
         """Undo a rejected step: restore what :meth:`stability_state` returned."""
 
     def negative_eigenvalues(self) -> int:
-        """Number of negative eigenvalues of the last factorized tangent (MUMPS inertia)."""
+        """Number of negative eigenvalues of the last factorized tangent (MUMPS inertia; on
+        the in-plane subspace plus those of the out-of-plane block at the last
+        :meth:`converged_inertia`)."""
         pc = self.snes.getKSP().getPC()
         try:
             return int(pc.getFactorMatrix().getMumpsInfog(12)) + self._frozen_negatives

@@ -142,8 +142,6 @@ def build(scene: Scene | Plan) -> Setup:
     mu, bulk = plan.mu, plan.bulk
     material = forms.Material(mu, bulk, mat.law, plan.eps, mat.density)
     space = kinematics.plate_space(msh, plate.variant, plate.degree)
-    if plan.subspace == "in_plane":  # planar: hold the out-of-plane coordinates at 0
-        space.set_subspace(space.out_of_plane_dofs())
     el = plan.electrode
     width = plan.heaviside_width(pm)
     edge_loads, point_loads = [], []
@@ -166,6 +164,8 @@ def build(scene: Scene | Plan) -> Setup:
         model.set_level_set(plan.level_set)
 
     bc_dofs, bc_disp = _boundary_dofs(plan, space, msh, box, lam_p)
+    if plan.subspace == "in_plane":  # planar: hold the out-of-plane coordinates at 0
+        space.set_subspace(space.out_of_plane_dofs(), fixed=bc_dofs)
     l3 = homogeneous_thickness_stretch(lam_p, mu, bulk, mat.law) if lam_p != 1.0 else 1.0
     A_pre = np.diag([lam_p, lam_p, l3])
     base = space.affine_values(A_pre)
