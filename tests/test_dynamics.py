@@ -32,6 +32,7 @@ def f11():
 def prestretched(n=8, voltage=0.0, electrode=True):
     raw = tomllib.loads((ROOT / "demos/scenes/planar_dea.toml").read_text())
     raw["geometry"]["divisions"] = [n, n]
+    raw["plate"]["subspace"] = "full"  # the kick below moves the (planar) film out of plane
     raw["voltage"]["value"] = voltage
     if not electrode:
         raw["electrode"] = {"type": "full"}

@@ -35,7 +35,7 @@ BAD = {
     "bool for number": (lambda r: r["voltage"].update(value=True),
                         r"voltage\.value: expected a number, got a boolean"),
     "bad choice": (lambda r: r["plate"].update(variant="shell"),
-                   r"plate\.variant: expected one of \['ancf', 'lagrange'\]"),
+                   r"plate\.variant: expected one of \['ancf', 'lagrange', 'membrane'\]"),
     "missing required": (lambda r: r["material"].pop("shear_modulus"),
                          r"material\.shear_modulus: missing required key"),
     "electrode outside": (lambda r: r["electrode"]["shape"][0].update(upper=[0.03, 0.016]),

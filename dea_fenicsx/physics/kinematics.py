@@ -46,6 +46,7 @@ import numpy as np
 import ufl
 
 from dea_fenicsx.base.mesh import POINT_RTOL
+from dea_fenicsx.base.plan import OUT_OF_PLANE
 
 # Field offsets of the ANCF vertex block q_k = [r, r_x, r_y, r_z] (3 components each).
 FIELDS = {"r": 0, "r_x": 1, "r_y": 2, "r_z": 3}
@@ -157,8 +158,6 @@ class PlateSpace:
         """Local indices in Q (owned and ghost) of the coordinates that vanish on a planar
         state (``base.plan.OUT_OF_PLANE``): ANCF r.z, r_x.z, r_y.z, r_z.x, r_z.y (5 of
         12 per vertex); Lagrange r0.z, d.x, d.y; membrane r0.z."""
-        from dea_fenicsx.base.plan import OUT_OF_PLANE
-
         tdim = self.mesh.topology.dim
         dim = 0 if self.variant == "ancf" else tdim
         im = self.mesh.topology.index_map(dim)
