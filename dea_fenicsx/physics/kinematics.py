@@ -220,8 +220,8 @@ class PlateSpace:
         plate's inertia is that of the in-plane block plus this one: the wrinkling and
         buckling modes still count.  MUMPS :math:`LDL^T`, INFOG(12), with null-pivot
         detection (ICNTL(24) = 1: the zero block of a stress-free membrane has no negative
-        eigenvalue, and round-off must not invent one); the factorization's symbolic part
-        is kept between calls.
+        eigenvalue, and round-off must not invent one); the factorization is freed after
+        each call.
         """
         from petsc4py import PETSc
 
@@ -264,7 +264,12 @@ class PlateSpace:
             pc.getFactorMatrix().setMumpsIcntl(24, 1)
             blk["icntl"] = True
         ksp.setUp()
-        return int(blk["ksp"].getPC().getFactorMatrix().getMumpsInfog(12))
+        n = int(ksp.getPC().getFactorMatrix().getMumpsInfog(12))
+        # free the factorization now: a MUMPS factorization kept until the space is
+        # collected corrupted the heap of the next one ('munmap_chunk(): invalid pointer')
+        ksp.reset()
+        blk["icntl"] = False
+        return n
 
     def prolong(self) -> None:
         """Update the form coefficient from the unknowns: :math:`w = T q`."""

@@ -309,10 +309,15 @@ def solve(setup: Setup, newton_log: Callable[[int, float], None] | None = None) 
     newton_timings = dict(solver.timings)
     newton_timings["linear_solve"] = newton_timings["newton"] - newton_timings["residual"] \
         - newton_timings["tangent"] - newton_timings["transfer"]
-    return Outcome(setup, status, message, results, probes, history, setup.model.energies(),
-                   setup.model.electrode_area(),
-                   {"solve": t_solve, **{f"newton_{k}": v for k, v in newton_timings.items()}},
-                   mechanism_record)
+    outcome = Outcome(setup, status, message, results, probes, history,
+                      setup.model.energies(), setup.model.electrode_area(),
+                      {"solve": t_solve, **{f"newton_{k}": v for k, v in newton_timings.items()}},
+                      mechanism_record)
+    # free the SNES (its MUMPS factorizations and MPI communicators) now: its Python
+    # callbacks hold the solver in a cycle the garbage collector cannot see, and a process
+    # that solves a few hundred scenes (the test session) runs out of communicators
+    solver.snes.destroy()
+    return outcome
 
 
 def nodal_fields(setup: Setup) -> dict[str, np.ndarray] | None:
