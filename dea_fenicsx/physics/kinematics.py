@@ -38,7 +38,7 @@ so the deformation gradient is :math:`F = [\\partial_x r_0 + z \\partial_x d,\\;
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import basix
 import basix.ufl
@@ -46,6 +46,7 @@ import numpy as np
 import ufl
 
 from dea_fenicsx.base.mesh import POINT_RTOL
+from dea_fenicsx.base.plan import OUT_OF_PLANE
 
 # Field offsets of the ANCF vertex block q_k = [r, r_x, r_y, r_z] (3 components each).
 FIELDS = {"r": 0, "r_x": 1, "r_y": 2, "r_z": 3}
@@ -90,6 +91,19 @@ def deformation_gradient(r0, d, z):
                           for i in range(3)])
 
 
+def membrane_frame(r0):
+    """Tangent vectors, unit normal and area stretch of the current mid-surface:
+    :math:`a_\\alpha = \\partial_\\alpha r_0`, :math:`j = |a_1 \\times a_2|`,
+    :math:`n = a_1 \\times a_2 / j` (the reference is the flat z = 0 plane, so :math:`j` is
+    the area stretch)."""
+    g = ufl.grad(r0)
+    a1 = ufl.as_vector([g[i, 0] for i in range(3)])
+    a2 = ufl.as_vector([g[i, 1] for i in range(3)])
+    c = ufl.cross(a1, a2)
+    j = ufl.sqrt(ufl.dot(c, c))
+    return a1, a2, c / j, j
+
+
 def thickness_rule(H: float, n: int) -> list[tuple[float, float]]:
     """Gauss-Legendre points and weights :math:`(z_g, w_g)` on :math:`[-H/2, H/2]`.
 
@@ -121,11 +135,141 @@ class PlateSpace:
     w: object
     q: object
     T: object
+    frozen: np.ndarray | None = None  # out-of-plane DOFs held at 0 (:meth:`set_subspace`)
+    _T_assembly: object = None  # T without the frozen columns (ANCF on the subspace)
+    _frozen_free: np.ndarray | None = None  # frozen DOFs that no Dirichlet condition holds
+    _frozen_block: dict | None = None  # work objects of frozen_negative_eigenvalues
+    _products: dict = field(default_factory=dict)  # restrict_matrix: result -> T_r^T K_b T_r
 
     @property
     def fields(self):
-        """UFL expressions :math:`(r_0, d)` of the form coefficient."""
+        """UFL expressions :math:`(r_0, d)` of the form coefficient (``d`` is None for the
+        membrane, which has no director)."""
+        if self.variant == "membrane":
+            return self.w, None
         return ufl.split(self.w)
+
+    @property
+    def subspace(self) -> str:
+        """'in_plane' once :meth:`set_subspace` has frozen the out-of-plane DOFs, else 'full'."""
+        return "full" if self.frozen is None else "in_plane"
+
+    def out_of_plane_dofs(self) -> np.ndarray:
+        """Local indices in Q (owned and ghost) of the coordinates that vanish on a planar
+        state (``base.plan.OUT_OF_PLANE``): ANCF r.z, r_x.z, r_y.z, r_z.x, r_z.y (5 of
+        12 per vertex); Lagrange r0.z, d.x, d.y; membrane r0.z."""
+        tdim = self.mesh.topology.dim
+        dim = 0 if self.variant == "ancf" else tdim
+        im = self.mesh.topology.index_map(dim)
+        ents = np.arange(im.size_local + im.num_ghosts, dtype=np.int32)
+        return np.unique(np.concatenate([self.dofs(f, c, dim, ents)
+                                         for f, c in OUT_OF_PLANE[self.variant]]))
+
+    def _owned_global(self, local: np.ndarray) -> np.ndarray:
+        """Global (unrolled) indices of the owned entries of local Q indices."""
+        im, bs = self.Q.dofmap.index_map, self.Q.dofmap.index_map_bs
+        local = np.asarray(local, dtype=np.int64)
+        local = local[local < im.size_local * bs]
+        return (im.local_range[0] * bs + local).astype(np.int32)
+
+    def _selection(self, local_owned: np.ndarray):
+        """The Q x Q PETSc matrix with a 1 on the diagonal at the given local indices and no
+        entry elsewhere (not even a structural zero)."""
+        from petsc4py import PETSc
+
+        im, bs = self.Q.dofmap.index_map, self.Q.dofmap.index_map_bs
+        n = im.size_local * bs
+        P = PETSc.Mat().createAIJ(((n, None), (n, None)), nnz=(1, 0), comm=self.mesh.comm)
+        for g in self._owned_global(local_owned):
+            P.setValue(int(g), int(g), 1.0)
+        P.assemble()
+        return P
+
+    def set_subspace(self, frozen: np.ndarray | None, fixed: np.ndarray = ()) -> None:
+        """Hold the local Q DOFs ``frozen`` (owned and ghost; :meth:`out_of_plane_dofs`) at their
+        value 0 (``fixed``: the scene's Dirichlet DOFs, which the out-of-plane block of
+        :meth:`frozen_negative_eigenvalues` leaves out): the solvers
+        (``solve.newton.NewtonSolver``) add them to their Dirichlet DOFs, and for ANCF the tangent
+        :math:`K = T_r^T K_b T_r` is assembled with :math:`T_r = T P`, :math:`P` the selection of
+        the other DOFs, so the frozen rows and columns of :math:`K` hold no entry at all (its
+        pattern, and MUMPS' fill, are those of the in-plane block; the Dirichlet rows add a
+        diagonal).  On the subspace :math:`T_r q = T q`, so :meth:`prolong` and the residual are
+        unchanged.  The Lagrange variant (T = I) only holds them (the pattern stays full).
+        ``None``: back to the full plate."""
+        if frozen is None:
+            self.frozen, self._T_assembly, self._frozen_block = None, None, None
+            return
+        self.frozen = np.unique(np.asarray(frozen, dtype=np.int32))
+        self._frozen_free = np.setdiff1d(self.frozen, np.asarray(fixed, dtype=np.int32))
+        self._frozen_block = None
+        if self.T is not None:
+            im, bs = self.Q.dofmap.index_map, self.Q.dofmap.index_map_bs
+            keep = np.setdiff1d(np.arange(im.size_local * bs), self.frozen)
+            P = self._selection(keep)
+            self._T_assembly = self.T.matMult(P)
+            P.destroy()
+
+    def frozen_negative_eigenvalues(self, K_form) -> int:
+        """Negative eigenvalues of the out-of-plane block :math:`K_{oo}` of the full tangent
+        (its frozen rows and columns less the scene's Dirichlet DOFs given to
+        :meth:`set_subspace`), from the form tangent ``K_form``
+        (:math:`K_{oo} = P_o T^T K_b T P_o`).
+
+        At a planar state the full tangent is block diagonal between the in-plane and the
+        out-of-plane DOFs (the coupling terms are odd in z), so by Sylvester the full
+        plate's inertia is that of the in-plane block plus this one: the wrinkling and
+        buckling modes still count.  MUMPS :math:`LDL^T`, INFOG(12), with null-pivot
+        detection (ICNTL(24) = 1: the zero block of a stress-free membrane has no negative
+        eigenvalue, and round-off must not invent one); the factorization is freed after
+        each call.
+        """
+        from petsc4py import PETSc
+
+        if self.frozen is None:
+            return 0
+        blk = self._frozen_block
+        if blk is None:
+            free = self._frozen_free
+            rows = self._owned_global(free)
+            if self.mesh.comm.allreduce(len(rows)) == 0:
+                self._frozen_block = {"empty": True}
+                return 0
+            blk = {"empty": False, "is": PETSc.IS().createGeneral(rows, comm=self.mesh.comm),
+                   "K": None, "sub": None}
+            if self.T is not None:
+                P = self._selection(free)
+                blk["T"] = self.T.matMult(P)
+                P.destroy()
+            ksp = PETSc.KSP().create(self.mesh.comm)
+            ksp.setType("preonly")
+            pc = ksp.getPC()
+            pc.setType("cholesky")
+            pc.setFactorSolverType("mumps")
+            blk["ksp"] = ksp
+            self._frozen_block = blk
+        if blk["empty"]:
+            return 0
+        if self.T is not None:
+            blk["K"] = K_form.PtAP(blk["T"]) if blk["K"] is None else \
+                K_form.PtAP(blk["T"], result=blk["K"])
+            K = blk["K"]
+        else:
+            K = K_form
+        blk["sub"] = K.createSubMatrix(blk["is"], blk["is"], submat=blk["sub"])
+        ksp = blk["ksp"]
+        ksp.setOperators(blk["sub"])
+        if not blk.get("icntl"):  # null pivots (a stress-free membrane's zero block) are
+            pc = ksp.getPC()       # detected as such, not counted as negative ones
+            pc.setFactorSetUpSolverType()
+            pc.getFactorMatrix().setMumpsIcntl(24, 1)
+            blk["icntl"] = True
+        ksp.setUp()
+        n = int(ksp.getPC().getFactorMatrix().getMumpsInfog(12))
+        # free the factorization now: a MUMPS factorization kept until the space is
+        # collected corrupted the heap of the next one ('munmap_chunk(): invalid pointer')
+        ksp.reset()
+        blk["icntl"] = False
+        return n
 
     def prolong(self) -> None:
         """Update the form coefficient from the unknowns: :math:`w = T q`."""
@@ -146,9 +290,35 @@ class PlateSpace:
         """:math:`K = T^T K_b T` (reusing ``K_state``'s structure when given)."""
         if self.T is None:
             return K_form
+        if self._T_assembly is not None:
+            return self._restrict_subspace(K_form, K_state)
         if K_state is None:
             return K_form.PtAP(self.T)
         K_form.PtAP(self.T, result=K_state)
+        return K_state
+
+    def _restrict_subspace(self, K_form, K_state):
+        """:math:`K = T_r^T K_b T_r` on the subspace, with a structural (zero) diagonal at the
+        frozen DOFs, so that their Dirichlet rows need no new entry (inserting ~5 entries
+        per vertex into an assembled AIJ matrix reallocates it again and again: 9 s on
+        40 x 40 cells).  The product :math:`T_r^T K_b T_r` itself is kept per result
+        matrix (PETSc reuses its symbolic part) and added to it."""
+        from petsc4py import PETSc
+
+        subset = PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN
+        if K_state is None:
+            K_pt = K_form.PtAP(self._T_assembly)
+            D = self._selection(self.frozen)
+            K = K_pt.duplicate(copy=True)
+            K.axpy(1.0, D, structure=PETSc.Mat.Structure.DIFFERENT_NONZERO_PATTERN)
+            K.axpy(-1.0, D, structure=subset)
+            D.destroy()
+            self._products[K.handle] = K_pt
+            return K
+        K_pt = self._products[K_state.handle]
+        K_form.PtAP(self._T_assembly, result=K_pt)
+        K_state.zeroEntries()
+        K_state.axpy(1.0, K_pt, structure=subset)
         return K_state
 
     def set_affine(self, A: np.ndarray, c=(0.0, 0.0, 0.0)) -> None:
@@ -169,6 +339,8 @@ class PlateSpace:
             blocks[:, 3:6] = A[:, 0]
             blocks[:, 6:9] = A[:, 1]
             blocks[:, 9:12] = A[:, 2]
+        elif self.variant == "membrane":
+            self.q.interpolate(lambda x: A[:, :2] @ x[:2] + c[:, None])
         else:
             self.q.sub(0).interpolate(
                 lambda x: A[:, :2] @ x[:2] + c[:, None])
@@ -200,10 +372,11 @@ class PlateSpace:
         n_owned = msh.topology.index_map(tdim).size_local
         values = np.zeros((len(pts), 3))
         found = np.zeros(len(pts))
-        r0 = self.w.sub(0).collapse() if self.variant == "lagrange" else None
+        r0 = {"lagrange": lambda: self.w.sub(0).collapse(), "membrane": lambda: self.w,
+              "ancf": lambda: None}[self.variant]()
 
         def value(x, c):
-            if self.variant == "lagrange":
+            if self.variant != "ancf":
                 return r0.eval(x, np.array([c], dtype=np.int32))
             X = msh.geometry.cmaps[0].pull_back(x[None, :2],
                                                 msh.geometry.x[msh.geometry.dofmaps[0][c], :2])
@@ -270,6 +443,10 @@ class PlateSpace:
         self.mesh.topology.create_connectivity(dim, self.mesh.topology.dim)
         if self.variant == "ancf":
             sub = self.Q.sub(3 * FIELDS[field] + comp)
+        elif self.variant == "membrane":
+            if field != "r":
+                raise ValueError(f"field '{field}' is not an unknown of the membrane (r only)")
+            sub = self.Q.sub(comp)
         else:
             if field not in ("r", "r_z"):
                 raise ValueError(f"field '{field}' is not an unknown of the Lagrange variant")
@@ -352,7 +529,14 @@ def plate_space(mesh, variant: str = "ancf", degree: int = 2) -> PlateSpace:
         W = fem.functionspace(mesh, basix.ufl.mixed_element([e0, e1]))
         w = fem.Function(W)
         space = PlateSpace(variant, mesh, W, W, w, w, None)
+    elif variant == "membrane":
+        if degree < 1:
+            raise ValueError("the membrane needs degree >= 1")
+        W = fem.functionspace(mesh, basix.ufl.element("Lagrange", cell, degree, shape=(3,)))
+        w = fem.Function(W)
+        space = PlateSpace(variant, mesh, W, W, w, w, None)
     else:
-        raise ValueError(f"unknown plate variant '{variant}' (expected 'ancf' or 'lagrange')")
+        raise ValueError(f"unknown plate variant '{variant}' (expected 'ancf', 'lagrange' or "
+                         "'membrane')")
     space.set_affine(np.eye(3))
     return space

@@ -84,6 +84,11 @@ class NewtonSolver:
         im, bs = space.Q.dofmap.index_map, space.Q.dofmap.index_map_bs
         n_owned = im.size_local * bs
         bc_dofs = np.unique(np.asarray(bc_dofs, dtype=np.int32))
+        # the in-plane subspace (kinematics.PlateSpace.set_subspace): its frozen DOFs are
+        # held like Dirichlet DOFs, the inertia adds their block's (converged_inertia)
+        self._frozen_negatives = 0
+        if getattr(space, "frozen", None) is not None:
+            bc_dofs = np.union1d(bc_dofs, space.frozen).astype(np.int32)
         self.bc_local = bc_dofs[bc_dofs < n_owned]
         glob = im.local_to_global(self.bc_local // bs) * bs + self.bc_local % bs
         self.bc_global = np.asarray(glob, dtype=np.int32)
@@ -391,11 +396,22 @@ class NewtonSolver:
         can differ from the converged state's next to a limit point.
         """
         if self.reusing:  # the exact count, and the kept factorization of the next solves
-            return self.enable_reuse().refactor()
+            return self.enable_reuse().refactor()  # (with frozen_negatives: the block's)
         ksp = self.snes.getKSP()
         ksp.setOperators(self.tangent(), self.K)
         ksp.setUp()
+        if getattr(self.model.space, "frozen", None) is not None:  # + the out-of-plane block
+            self._frozen_negatives = self.model.space.frozen_negative_eigenvalues(self.Kb)
         return self.negative_eigenvalues()
+
+    def frozen_negatives(self) -> int:
+        """Negative eigenvalues of the out-of-plane block of the tangent last assembled
+        (``self.Kb``) on the in-plane subspace, else 0: the full plate's inertia is the
+        in-plane factorization's plus these (at a planar state the blocks decouple)."""
+        if getattr(self.model.space, "frozen", None) is None:
+            return 0
+        self._frozen_negatives = self.model.space.frozen_negative_eigenvalues(self.Kb)
+        return self._frozen_negatives
 
     def stability_state(self):
         """Solver state beyond ``x`` that a rejected (converged) step must restore
@@ -406,12 +422,14 @@ class NewtonSolver:
         """Undo a rejected step: restore what :meth:`stability_state` returned."""
 
     def negative_eigenvalues(self) -> int:
-        """Number of negative eigenvalues of the last factorized tangent (MUMPS inertia)."""
+        """Number of negative eigenvalues of the last factorized tangent (MUMPS inertia; on
+        the in-plane subspace plus those of the out-of-plane block at the last
+        :meth:`converged_inertia`; with a kept factorization, that one's)."""
         if self.reuse is not None and self.reuse.inertia is not None:
             return self.reuse.inertia
         pc = self.snes.getKSP().getPC()
         try:
-            return int(pc.getFactorMatrix().getMumpsInfog(12))
+            return int(pc.getFactorMatrix().getMumpsInfog(12)) + self._frozen_negatives
         except Exception:  # not factorized yet
             return -1
 

@@ -164,6 +164,8 @@ def build(scene: Scene | Plan) -> Setup:
         model.set_level_set(plan.level_set)
 
     bc_dofs, bc_disp = _boundary_dofs(plan, space, msh, box, lam_p)
+    if plan.subspace == "in_plane":  # planar: hold the out-of-plane coordinates at 0
+        space.set_subspace(space.out_of_plane_dofs(), fixed=bc_dofs)
     l3 = homogeneous_thickness_stretch(lam_p, mu, bulk, mat.law) if lam_p != 1.0 else 1.0
     A_pre = np.diag([lam_p, lam_p, l3])
     base = space.affine_values(A_pre)
@@ -199,6 +201,14 @@ def build(scene: Scene | Plan) -> Setup:
     timings = {"mesh": t1 - t0, "forms": t2 - t1, "setup": time.perf_counter() - t0}
     unknowns = space.Q.dofmap.index_map.size_global * space.Q.dofmap.index_map_bs
     LOG.info(f"mesh: {pm.num_cells} {pm.cell_type} cells, {unknowns} unknowns ({plate.variant})")
+    if space.frozen is not None:
+        n_frozen = msh.comm.allreduce(len(space._owned_global(space.frozen)))
+        LOG.info(f"subspace: in_plane (planar scene; {n_frozen} out-of-plane unknowns held "
+                 f"at 0, plate.subspace = '{plate.subspace}')")
+    else:
+        why = ("plate.subspace = 'full'" if plate.subspace == "full"
+               else f"not planar: {plan.planar_obstacle}")
+        LOG.info(f"subspace: full ({why})")
     sc = plan.solver
     opts = newton.NewtonOptions(rtol=sc.rtol, atol=plan.newton_atol,
                                  max_it=sc.max_iterations, linesearch=sc.linesearch,
@@ -301,10 +311,15 @@ def solve(setup: Setup, newton_log: Callable[[int, float], None] | None = None) 
     newton_timings = dict(solver.timings)
     newton_timings["linear_solve"] = newton_timings["newton"] - newton_timings["residual"] \
         - newton_timings["tangent"] - newton_timings["transfer"]
-    return Outcome(setup, status, message, results, probes, history, setup.model.energies(),
-                   setup.model.electrode_area(),
-                   {"solve": t_solve, **{f"newton_{k}": v for k, v in newton_timings.items()}},
-                   mechanism_record)
+    outcome = Outcome(setup, status, message, results, probes, history,
+                      setup.model.energies(), setup.model.electrode_area(),
+                      {"solve": t_solve, **{f"newton_{k}": v for k, v in newton_timings.items()}},
+                      mechanism_record)
+    # free the SNES (its MUMPS factorizations and MPI communicators) now: its Python
+    # callbacks hold the solver in a cycle the garbage collector cannot see, and a process
+    # that solves a few hundred scenes (the test session) runs out of communicators
+    solver.snes.destroy()
+    return outcome
 
 
 def state_outcome(setup: Setup, q: np.ndarray, *, name: str = "design",
@@ -359,7 +374,8 @@ def nodal_fields(setup: Setup) -> dict[str, np.ndarray] | None:
         n = V1.dofmap.index_map.size_local
         r0, d = space.fields
         out = {}
-        for name, expr in (("position", r0), ("r_z", d)):
+        for name, expr in (("position", r0), ("r_z", d)) if d is not None else \
+                (("position", r0),):
             f = fem.Function(V1)
             f.interpolate(fem.Expression(expr, V1.element.interpolation_points))
             out[name] = f.x.array.reshape(-1, 3)[:n]

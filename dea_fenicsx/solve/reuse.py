@@ -175,7 +175,9 @@ class FactorReuse:
         self.ksp.setOperators(self.A, self.P)
         self.ksp.setUp()
         pc = self.ksp.getPC()
-        self.inertia = int(pc.getFactorMatrix().getMumpsInfog(12))
+        # MUMPS's count (Sylvester), plus the out-of-plane block's on the subspace
+        self.inertia = (int(pc.getFactorMatrix().getMumpsInfog(12))
+                        + self.solver.frozen_negatives())
         self.factorizations += 1
         self._cycle = []  # Krylov costs of the problems solved with this factorization
         model = self.solver.model
