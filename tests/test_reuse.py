@@ -32,6 +32,9 @@ def coarse_opt(newton_kind="reuse", **opt) -> dict:
     raw["electrode"]["heaviside_width"] = 4e-3
     raw["optimization"].update(opt)
     raw["solver"] = {"newton": newton_kind}
+    # the full plate: the factorization counts below are of one tangent (on the in-plane
+    # subspace every exact inertia also factorizes the out-of-plane block)
+    raw["plate"]["subspace"] = "full"
     raw["output"] = {"figures": [], "fields": False}
     return raw
 

@@ -87,7 +87,9 @@ def _same(full, sub, rtol=1e-10):
     for key, value in full.energies.items():
         assert abs(value - sub.energies[key]) <= rtol * abs(value) + 1e-300, key
     for ra, rb in zip(full.stage_results, sub.stage_results, strict=True):
-        assert [s.newton_iterations for s in ra.steps] == [s.newton_iterations for s in rb.steps]
+        # (not the Newton counts: with the kept factorization, the default, the Krylov
+        # corrections of the two systems differ in their last digits and so may the
+        # number of corrections to reach the tolerance)
         assert [s.negative_eigenvalues for s in ra.steps] == \
             [s.negative_eigenvalues for s in rb.steps]
         assert [s.s for s in ra.steps] == [s.s for s in rb.steps]
