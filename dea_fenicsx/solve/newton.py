@@ -43,6 +43,7 @@ from dea_fenicsx.base.stepping import (  # noqa: F401  (re-exported for callers)
     step_stage,
 )
 from dea_fenicsx.physics.forms import PlateModel
+from dea_fenicsx.solve import linsolve
 
 
 @dataclass
@@ -118,8 +119,8 @@ class NewtonSolver:
         for key, val in {"snes_type": "newtonls", "snes_linesearch_type": self.options.linesearch,
                          "snes_rtol": self.options.rtol, "snes_atol": atol, "snes_stol": 0.0,
                          "snes_max_it": self.options.max_it, "snes_divergence_tolerance": 1e30,
-                         "ksp_type": "preonly", "pc_type": "cholesky",
-                         "pc_factor_mat_solver_type": "mumps"}.items():
+                         **linsolve.solver_options(self.K.getSize()[0],
+                                                   space.mesh.comm.size)}.items():
             opts[prefix + key] = val
         snes.setFromOptions()
         for key in list(opts.getAll()):

@@ -1,0 +1,97 @@
+"""Linear-solver choices of the Newton solver: the PETSc options of its MUMPS factorization.
+
+:func:`solver_options` returns the PETSc options (without prefix) that
+:class:`solve.newton.NewtonSolver` sets for its SNES's KSP: ``preonly`` + MUMPS
+:math:`LDL^T` (``pc_type cholesky``) at every Newton iteration -- the exact Newton step,
+quadratic convergence, and the inertia of each factorized tangent (INFOG(12)) that the
+acceptance test needs.  With the default :data:`settings` the options are exactly the
+historical ones.
+
+MUMPS settings: the ordering ``mat_mumps_icntl_7`` (``"metis"``, ``"pord"``, ``"amd"``,
+``"amf"``, ``"scotch"``, ``"qamd"``, ``"auto"``), parallel analysis with ParMETIS or
+PT-Scotch on more than one process (``icntl_28 = 2``, ``icntl_29``), block low-rank
+factorization (``icntl_35 = 2``, ``cntl_7`` = its dropping tolerance) and the workspace
+relaxation ``icntl_14`` [percent].  ``icntl_13 = 1`` is never set (it would make the
+inertia that of the root only).
+
+Measured on the planar DEA at 80x80 (78,732 unknowns, one core, see
+``docs/performance.md``): the numerical factorization takes 1.9-2.2 s for 1.7-2.2e10 flops
+whatever the ordering (METIS 1.85e10, PORD 1.74e10, AMF 1.78e10, AMD 2.18e10, SCOTCH
+2.04e10), i.e. about 9 GFlop/s against 71 GFlop/s of a dense dgemm on the same core; BLR
+saves < 15 % of the time there (the largest front has 1,692 rows) while the relative
+residual of a solve grows from 2e-10 to 7e-7 (cntl_7 = 1e-10) or 8e-5 (1e-8), so it is off
+by default.  A Krylov method preconditioned by a lagged factorization
+(``snes_lag_preconditioner``) is *not* offered: SNES then marks the preconditioner for
+reuse, so the refactorization of the acceptance test (``converged_inertia``) is skipped and
+its inertia would be stale (measured: wrong stability decisions and 3x the run time).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+ORDERINGS = {"amd": 0, "amf": 2, "scotch": 3, "pord": 4, "metis": 5, "qamd": 6, "auto": 7}
+PARALLEL_ORDERINGS = {"ptscotch": 1, "parmetis": 2}
+
+
+@dataclass
+class LinearSolverSettings:
+    """What :func:`solver_options` builds when called without arguments.
+
+    ``ordering`` one of ORDERINGS or None (MUMPS's own
+    choice, ``icntl_7 = 7``); ``parallel_ordering`` one of PARALLEL_ORDERINGS or None;
+    ``blr_tolerance`` > 0 switches BLR on (``cntl_7``); ``memory_relaxation`` [%]
+    (``icntl_14``) or None.
+    """
+
+    ordering: str | None = None
+    parallel_ordering: str | None = None
+    blr_tolerance: float = 0.0
+    memory_relaxation: int | None = None
+
+
+settings = LinearSolverSettings()
+"""The process-wide defaults (benchmarks change them before building a solver)."""
+
+
+def mumps_options(n_unknowns: int | None = None, n_ranks: int = 1, ordering: str | None = None,
+                  parallel_ordering: str | None = None, blr_tolerance: float = 0.0,
+                  memory_relaxation: int | None = None) -> dict:
+    """PETSc options (no prefix) of the MUMPS factorization.
+
+    ``n_unknowns`` and ``n_ranks`` are accepted for size-dependent choices; none is made
+    at present (the measured orderings differ by < 10 % in flops up to 306k unknowns).
+    Raises ValueError for an unknown ordering or a negative tolerance.
+    """
+    opts = {"pc_factor_mat_solver_type": "mumps"}
+    if ordering is not None:
+        if ordering not in ORDERINGS:
+            raise ValueError(f"unknown MUMPS ordering '{ordering}' (expected one of "
+                             f"{sorted(ORDERINGS)})")
+        opts["mat_mumps_icntl_7"] = ORDERINGS[ordering]
+    if parallel_ordering is not None and n_ranks > 1:
+        if parallel_ordering not in PARALLEL_ORDERINGS:
+            raise ValueError(f"unknown parallel ordering '{parallel_ordering}' (expected one "
+                             f"of {sorted(PARALLEL_ORDERINGS)})")
+        opts["mat_mumps_icntl_28"] = 2
+        opts["mat_mumps_icntl_29"] = PARALLEL_ORDERINGS[parallel_ordering]
+    if blr_tolerance < 0:
+        raise ValueError(f"BLR tolerance must be >= 0, got {blr_tolerance}")
+    if blr_tolerance > 0:
+        opts["mat_mumps_icntl_35"] = 2  # BLR factorization, full-rank solve
+        opts["mat_mumps_cntl_7"] = blr_tolerance
+    if memory_relaxation is not None:
+        opts["mat_mumps_icntl_14"] = int(memory_relaxation)
+    return opts
+
+
+def solver_options(n_unknowns: int | None = None, n_ranks: int = 1,
+                   config: LinearSolverSettings | None = None) -> dict:
+    """PETSc options (no prefix) of the Newton solver's KSP and PC for ``config``
+    (default: the module's :data:`settings`): ``preonly``, ``cholesky``, MUMPS and
+    :func:`mumps_options`.  With the default settings these are exactly the historical
+    options (``ksp_type preonly``, ``pc_type cholesky``, MUMPS with its own defaults)."""
+    c = config or settings
+    return {"ksp_type": "preonly", "pc_type": "cholesky",
+            **mumps_options(n_unknowns, n_ranks, c.ordering, c.parallel_ordering,
+                            c.blr_tolerance, c.memory_relaxation)}
