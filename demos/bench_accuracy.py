@@ -40,6 +40,7 @@ import tomllib
 from pathlib import Path
 
 import dolfinx_solver  # noqa: F401
+
 import numpy as np
 
 from dea_fenicsx.base import scene

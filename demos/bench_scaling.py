@@ -68,6 +68,7 @@ def scene_raw(n: int, voltage_steps: int | None) -> dict:
 def worker(n: int, voltage_steps: int | None, out: Path) -> None:
     """One static analysis (run under mpiexec or alone); rank 0 writes the record."""
     import dolfinx_solver  # noqa: F401
+
     from mpi4py import MPI
 
     from dea_fenicsx.base import scene
@@ -79,8 +80,20 @@ def worker(n: int, voltage_steps: int | None, out: Path) -> None:
     t0 = time.perf_counter()
     setup = problem.build(scene.validate(copy.deepcopy(raw)))
     t1 = time.perf_counter()
+    c1 = time.process_time()
     res = problem.solve(setup)
+    c2 = time.process_time()
     t2 = time.perf_counter()
+    memory = _vm_hwm()  # the peak of the analysis (before the extra factorization below)
+    # one more factorization of the final tangent, for its MUMPS statistics (deterministic,
+    # unlike times on a shared machine): flops RINFOG(3), factor entries INFOG(29)
+    check = problem.static_solver(setup)
+    t3 = time.perf_counter()
+    check.converged_inertia()
+    t_fact = time.perf_counter() - t3
+    fm = check.snes.getKSP().getPC().getFactorMatrix()
+    mumps = {"flops": fm.getMumpsRinfog(3), "factor_entries": float(fm.getMumpsInfog(29)),
+             "factor_seconds": t_fact, "max_front": int(fm.getMumpsInfog(11))}
     t = res.timings
     phases = {k: t[f"newton_{k}"] for k in PHASES}
     phases["other"] = t["solve"] - sum(phases.values())
@@ -88,7 +101,8 @@ def worker(n: int, voltage_steps: int | None, out: Path) -> None:
            "unknowns": int(setup.space.Q.dofmap.index_map.size_global * 12),
            "newton": int(sum(r.newton_iterations for r in res.stage_results)),
            "steps": int(sum(len(r.steps) for r in res.stage_results)),
-           "build": t1 - t0, "solve": t2 - t1, "phases": phases, "memory": _vm_hwm(),
+           "build": t1 - t0, "solve": t2 - t1, "cpu": c2 - c1, "phases": phases,
+           "memory": memory, "memory_with_check": _vm_hwm(), "mumps": mumps,
            "probes": {k: v["displacement"] for k, v in res.probes.items()}}
     recs = comm.gather(rec, root=0)
     if comm.rank == 0:
@@ -124,37 +138,51 @@ def rel_diff(a: dict, b: dict) -> float:
     return max(abs(x - y) for k in b for x, y in zip(a[k], b[k], strict=True)) / scale
 
 
-def exponents(recs: list[dict]) -> list[float | None]:
+def exponents(recs: list[dict], get=lambda r: r["solve"]) -> list[float | None]:
+    """log(get(b)/get(a)) / log(N_b/N_a) between consecutive records (None if missing)."""
     out = [None]
     for a, b in zip(recs, recs[1:], strict=False):
-        out.append(math.log(b["solve"] / a["solve"]) / math.log(b["unknowns"] / a["unknowns"]))
+        try:
+            out.append(math.log(get(b) / get(a)) / math.log(b["unknowns"] / a["unknowns"]))
+        except (KeyError, TypeError, ValueError, ZeroDivisionError):
+            out.append(None)
     return out
 
 
+def _f(x, fmt=".2f") -> str:
+    return "-" if x is None else format(x, fmt)
+
+
 def table(recs: list[dict], serial: dict) -> list[str]:
-    lines = ["| mesh | ranks | unknowns | Newton its | solve [s] | exponent | residual | "
-             "tangent | T^T K T | factor+solve | acceptance | other | peak memory [MiB] "
+    lines = ["| mesh | ranks | unknowns | Newton its | solve [s] | exp. | CPU [s] | exp. CPU "
+             "| residual | tangent | T^T K T | factor+solve | acceptance | other "
+             "| flops / factorization | exp. flops | factor entries | peak memory / rank [MiB] "
              "| speedup | probe rel. diff | load |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "|" + "---|" * 21]
     by_ranks: dict[int, list] = {}
     for r in recs:
         by_ranks.setdefault(r["ranks"], []).append(r)
     expo = {}
     for rs in by_ranks.values():
         rs.sort(key=lambda r: r["unknowns"])
-        for r, e in zip(rs, exponents(rs), strict=True):
-            expo[(r["n"], r["ranks"])] = e
+        for r, e, c, f in zip(rs, exponents(rs), exponents(rs, lambda r: r["cpu"]),
+                              exponents(rs, lambda r: r["mumps"]["flops"]), strict=True):
+            expo[(r["n"], r["ranks"])] = (e, c, f)
     for r in sorted(recs, key=lambda r: (r["unknowns"], r["ranks"])):
         p = r["phases"]
         s = serial.get(r["n"])
         speed = f"{s['solve'] / r['solve']:.2f}" if s and r["ranks"] > 1 else "-"
         diff = f"{rel_diff(r['probes'], s['probes']):.1e}" if s and r["ranks"] > 1 else "-"
-        e = expo[(r["n"], r["ranks"])]
+        e, c, f = expo[(r["n"], r["ranks"])]
         mem = "/".join(f"{m['memory']:.0f}" for m in r["per_rank"])
+        m = r.get("mumps", {})
+        cpu = r.get("cpu") if r["ranks"] == 1 else None  # MPI ranks busy-wait: CPU = wall
         lines.append(
             f"| {r['n']}x{r['n']} | {r['ranks']} | {r['unknowns']} | {r['newton']} | "
-            f"{r['solve']:.1f} | {'-' if e is None else f'{e:.2f}'} | "
+            f"{r['solve']:.1f} | {_f(e)} | {_f(cpu, '.1f')} | "
+            f"{_f(c) if r['ranks'] == 1 else '-'} | "
             + " | ".join(f"{p[k]:.1f}" for k in (*PHASES, "other"))
+            + f" | {_f(m.get('flops'), '.3g')} | {_f(f)} | {_f(m.get('factor_entries'), '.3g')}"
             + f" | {mem} | {speed} | {diff} | {r['load_before']:.1f} |")
     return lines
 
@@ -215,6 +243,8 @@ def main() -> None:
                     help="override voltage.steps of the scene (default: the scene's 10)")
     ap.add_argument("--repeat", type=int, default=1, help="runs per case (the fastest is kept)")
     ap.add_argument("--out", default="out_bench_scaling")
+    ap.add_argument("--from-json", default="", help="comma-separated bench_scaling.json files "
+                    "to tabulate (the fastest run per case) instead of running")
     ap.add_argument("--worker", type=int, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--json", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -226,8 +256,19 @@ def main() -> None:
     ranks = [int(r) for r in args.ranks.split(",")]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    run_case(4, 1, args.voltage_steps, out)  # compiles the forms (cached on disk)
     recs, serial = [], {}
+    if args.from_json:
+        best: dict = {}
+        for path in args.from_json.split(","):
+            for rec in json.loads(Path(path).read_text()):
+                key = (rec["n"], rec["ranks"])
+                if key not in best or rec["solve"] < best[key]["solve"]:
+                    best[key] = rec
+        recs = list(best.values())
+        serial = {r["n"]: r for r in recs if r["ranks"] == 1}
+        sizes = []
+    else:
+        run_case(4, 1, args.voltage_steps, out)  # compiles the forms (cached on disk)
     for n in sizes:
         for r in ranks:
             best = None

@@ -19,10 +19,16 @@ _MEMORY_PER_NLOGN = {"ancf": 560.0, 2: 250.0, 3: 350.0, 4: 460.0}
 Newton vectors: peak RSS of static runs of planar_dea on this machine (ANCF 20x20 .. 80x80:
 5,292 unknowns 211 MiB, 20,172 335 MiB, 44,652 555 MiB, 78,732 869 MiB; 175,692 ~1.8 GB;
 Lagrange degree 2 on 40x40, 24,726 unknowns 273 MiB; degree 4 on 20x20, 30,846 unknowns
-390 MiB), above the base; nested dissection fills a 2D factor as N log N."""
-_SECONDS_PER_NEWTON = (2.94, 78_732, 1.3)
+390 MiB), above the base; nested dissection fills a 2D factor as N log N.  Checked up to
+175,692 ANCF unknowns (120x120: 1,787 MiB measured, 1,835 MiB modelled) by
+``demos/bench_scaling.py``; the MUMPS factor itself has 2.94e7 entries at 78,732 unknowns
+and 1.41e8 at 311,052 (N^1.14)."""
+_SECONDS_PER_NEWTON = (2.94, 78_732, 1.45)
 """(seconds, unknowns, exponent) of one Newton iteration (assembly, transfer, MUMPS):
-2.9 s at 78,732 ANCF unknowns, 0.50 s at 20,172, growing as N^1.3 (one core)."""
+2.8-2.9 s at 78,732 ANCF unknowns (one idle core), dominated by the MUMPS LDL^T
+factorization whose flops grow as N^1.47 (1.85e10 at 78,732, 1.39e11 at 311,052
+unknowns: ``demos/bench_scaling.py``; nested dissection of a 2D mesh: N^1.5); the
+assemblies grow as N."""
 LARGE_SECONDS = 60.0
 """Work estimated above this many seconds is reported as large (``estimate['large']``)."""
 
