@@ -21,9 +21,10 @@ Models (each at 3-4 mesh sizes, n x n elements in the plane):
 
 Error: :math:`|u_X(O) - u_X^{ref}(O)| / |u_X^{ref}(O)|`, the displacement of the centre O
 from the frame configuration at the final voltage, against the reference = the finest ANCF
-run of the study (``ref``: 80x80 full, 40x40 ``--quick``); the table also gives each model's
-error against its own finest run (its discretisation error alone).  Time: the wall time of
-the static analysis (forms compiled beforehand).
+run of the study (80x80; 16x16 with ``--quick``); the table also gives each model's
+error against its own finest run (its discretisation error alone).  Time: the wall time and
+the CPU time of the static analysis (forms compiled beforehand); the plot uses the CPU
+time, which other jobs on a shared machine disturb less.
 
     python demos/bench_accuracy.py [--quick] [--out out_bench_accuracy]
 
@@ -69,26 +70,26 @@ def plate_models(subspace_value: str):
     yield "membrane", {"variant": "membrane"}
 
 
-def plate_run(n: int, changes: dict) -> tuple[float, float, int]:
-    """(u_X(O) [m], wall time [s], unknowns) of the static analysis; SceneError if the
-    schema does not know a key or value of ``changes``."""
+def plate_run(n: int, changes: dict) -> tuple[float, float, int, float]:
+    """(u_X(O) [m], wall time [s], unknowns, CPU time [s]) of the static analysis;
+    SceneError if the schema does not know a key or value of ``changes``."""
     raw = load(n)
     raw["plate"].update(changes)
     sc = scene.validate(copy.deepcopy(raw))
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     out = problem.solve(problem.build(sc))
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     if out.status != "converged":
         raise RuntimeError(f"{changes} {n}x{n}: {out.message}")
     space = out.setup.space
     n_dofs = int(space.Q.dofmap.index_map.size_global * space.Q.dofmap.index_map_bs)
-    return float(out.probes["O"]["displacement"][0]), wall, n_dofs
+    return float(out.probes["O"]["displacement"][0]), wall, n_dofs, cpu
 
 
 def solid_run(n: int, nz: int = 2, degree: int = 2, quadrature_degree: int = 4,
-              log=print) -> tuple[float, float, int]:
+              log=print) -> tuple[float, float, int, float]:
     """The 3D solid of the planar DEA on n x n x nz Q2 hexahedra: (u_X(O) [m], wall time
-    [s], unknowns).
+    [s], unknowns, CPU time [s]).
 
     Reference body: the unstretched film, (frame box) / lam_p x [-H/2, H/2].  Stage 1
     (prestretch): the lateral faces are moved to the frame, x = lam_p X, y = lam_p Y; the
@@ -102,7 +103,7 @@ def solid_run(n: int, nz: int = 2, degree: int = 2, quadrature_degree: int = 4,
     import ufl
     from mpi4py import MPI
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     plan = as_plan(scene.validate(load(n)))
     lp, H = plan.lam_p, plan.thickness
     g = plan.geometry
@@ -178,11 +179,11 @@ def solid_run(n: int, nz: int = 2, degree: int = 2, quadrature_degree: int = 4,
             ds /= 2
             if ds < 1e-4:
                 raise RuntimeError(f"3D solid {n}x{n}: the voltage ramp stopped at s = {s}")
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     u_O = _eval(u, x_O) - u_frame
     n_dofs = V.dofmap.index_map.size_global * V.dofmap.index_map_bs
     log(f"  3D solid {n}x{n}x{nz}: {n_dofs} unknowns, {total} Newton its, {wall:.1f} s")
-    return float(u_O[0]), wall, int(n_dofs)
+    return float(u_O[0]), wall, int(n_dofs), cpu
 
 
 def _eval(u, x: np.ndarray) -> np.ndarray:
@@ -218,7 +219,7 @@ def main() -> None:
             print(f"skipped {label}: the schema does not know it yet ({exc})")
     solid_run(2, log=lambda _m: None)
 
-    u_ref, t_ref, n_ref = plate_run(ref_n, {"variant": "ancf", "quadrature_degree": 5})
+    u_ref, t_ref, n_ref, _ = plate_run(ref_n, {"variant": "ancf", "quadrature_degree": 5})
     print(f"reference: ANCF {ref_n}x{ref_n}, {n_ref} unknowns, u_X(O) = {u_ref * 1e3:.6f} mm "
           f"({t_ref:.1f} s)", flush=True)
     rows, series = [], []
@@ -228,24 +229,27 @@ def main() -> None:
         res = [(n, *fn(n)) for n in ns]
         own = res[-1][1]
         xs, ys = [], []
-        for n, u_o, wall, dofs in res:
+        for n, u_o, wall, dofs, cpu in res:
             err = abs(u_o / u_ref - 1)
             err_own = abs(u_o / own - 1)
-            rows.append(f"| {label} | {n}x{n} | {dofs} | {wall:.2f} | {u_o * 1e3:.6f} | "
+            rows.append(f"| {label} | {n}x{n} | {dofs} | {wall:.2f} | {cpu:.2f} | "
+                        f"{u_o * 1e3:.6f} | "
                         f"{err:.2e} | {'(own ref.)' if n == res[-1][0] else f'{err_own:.2e}'} |")
             print(rows[-1], flush=True)
-            xs.append(wall)
+            xs.append(cpu)
             ys.append(max(err, 1e-16))
         series.append((label, xs, ys))
     for label, _ in plate_models(args.subspace_value):
         if label not in [a for a, _ in available]:
-            rows.append(f"| {label} | - | - | - | - | (not yet in the schema) | - |")
+            rows.append(f"| {label} | - | - | - | - | - | (not yet in the schema) | - |")
     lines = ["# Run time against error: planar DEA with a partial electrode", "",
              f"Reference: ANCF {ref_n}x{ref_n} ({n_ref} unknowns), u_X(O) = "
              f"{u_ref * 1e3:.6f} mm.  Time: wall time of the static analysis (prestretch + "
-             "voltage ramp), forms compiled beforehand, one process.", "",
-             "| model | mesh | unknowns | time [s] | u_X(O) [mm] | error vs reference | "
-             "error vs own finest |", "|---|---|---|---|---|---|---|", *rows]
+             "voltage ramp), forms compiled beforehand, one process; CPU: its process time "
+             "(what the plot shows: robust on a shared machine).", "",
+             "| model | mesh | unknowns | time [s] | CPU [s] | u_X(O) [mm] | "
+             "error vs reference | error vs own finest |", "|---|---|---|---|---|---|---|---|",
+             *rows]
     text = "\n".join(lines) + "\n"
     (out / "bench_accuracy.md").write_text(text)
     print("\n" + text)
@@ -261,7 +265,7 @@ def _plot(path: Path, series, ref_label: str) -> None:
     fig, ax = plt.subplots(figsize=(6, 4.5))
     for label, xs, ys in series:
         ax.loglog(xs, ys, "o-", label=label)
-    ax.set_xlabel("run time [s]")
+    ax.set_xlabel("run time (CPU) [s]")
     ax.set_ylabel(f"relative error of u_X(O) (reference: {ref_label})")
     ax.set_title("Planar DEA, partial electrode")
     ax.legend(fontsize=8)

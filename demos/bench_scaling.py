@@ -244,7 +244,8 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=1, help="runs per case (the fastest is kept)")
     ap.add_argument("--out", default="out_bench_scaling")
     ap.add_argument("--from-json", default="", help="comma-separated bench_scaling.json files "
-                    "to tabulate (the fastest run per case) instead of running")
+                    "to tabulate (per case the fastest run that has the MUMPS "
+                    "statistics) instead of running")
     ap.add_argument("--worker", type=int, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--json", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -262,7 +263,8 @@ def main() -> None:
         for path in args.from_json.split(","):
             for rec in json.loads(Path(path).read_text()):
                 key = (rec["n"], rec["ranks"])
-                if key not in best or rec["solve"] < best[key]["solve"]:
+                rank = ("mumps" not in rec, rec["solve"])  # records with flops first
+                if key not in best or rank < ("mumps" not in best[key], best[key]["solve"]):
                     best[key] = rec
         recs = list(best.values())
         serial = {r["n"]: r for r in recs if r["ranks"] == 1}
