@@ -107,8 +107,9 @@ def worker(n: int, voltage_steps: int | None, out: Path) -> None:
     recs = comm.gather(rec, root=0)
     if comm.rank == 0:
         first = dict(recs[0])
-        first["per_rank"] = [{"phases": r["phases"], "memory": r["memory"], "solve": r["solve"]}
-                             for r in recs]
+        first["per_rank"] = [{"phases": r["phases"], "memory": r["memory"], "solve": r["solve"],
+                              "cpu": r["cpu"]} for r in recs]
+        first["cpu"] = max(r["cpu"] for r in recs)
         first["solve"] = max(r["solve"] for r in recs)
         first["memory_total"] = sum(r["memory"] for r in recs)
         first["load"] = os.getloadavg()[0]
@@ -176,11 +177,13 @@ def table(recs: list[dict], serial: dict) -> list[str]:
         e, c, f = expo[(r["n"], r["ranks"])]
         mem = "/".join(f"{m['memory']:.0f}" for m in r["per_rank"])
         m = r.get("mumps", {})
-        cpu = r.get("cpu") if r["ranks"] == 1 else None  # MPI ranks busy-wait: CPU = wall
+        cpu = r.get("cpu")  # largest over the ranks (MPI waits spin: an upper bound)
+        if s and r["ranks"] > 1 and cpu and s.get("cpu"):
+            speed += f" (CPU {s['cpu'] / cpu:.2f})"
         lines.append(
             f"| {r['n']}x{r['n']} | {r['ranks']} | {r['unknowns']} | {r['newton']} | "
             f"{r['solve']:.1f} | {_f(e)} | {_f(cpu, '.1f')} | "
-            f"{_f(c) if r['ranks'] == 1 else '-'} | "
+            f"{_f(c)} | "
             + " | ".join(f"{p[k]:.1f}" for k in (*PHASES, "other"))
             + f" | {_f(m.get('flops'), '.3g')} | {_f(f)} | {_f(m.get('factor_entries'), '.3g')}"
             + f" | {mem} | {speed} | {diff} | {r['load_before']:.1f} |")
@@ -288,6 +291,9 @@ def main() -> None:
              f"voltage steps: {args.voltage_steps or 'scene (10)'}; times in seconds, summed "
              "over the whole analysis (slowest rank for 'solve'); peak memory per rank; "
              "exponent = log(t2/t1)/log(N2/N1) against the previous size on the same ranks; "
+             "CPU = process time (on r ranks the largest; MPI waits spin, so it bounds "
+             "the compute from above); speedup = wall(1 rank) / wall(r ranks), in brackets "
+             "the same with CPU times (what an idle machine would give at most); "
              "probe rel. diff = max |u_r - u_1| / max |u_1| over the probes O, A, B; "
              "load = 1-min load average before the run.", ""]
     lines += table(recs, serial)
