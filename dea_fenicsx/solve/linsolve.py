@@ -20,10 +20,13 @@ whatever the ordering (METIS 1.85e10, PORD 1.74e10, AMF 1.78e10, AMD 2.18e10, SC
 2.04e10), i.e. about 9 GFlop/s against 71 GFlop/s of a dense dgemm on the same core; BLR
 saves < 15 % of the time there (the largest front has 1,692 rows) while the relative
 residual of a solve grows from 2e-10 to 7e-7 (cntl_7 = 1e-10) or 8e-5 (1e-8), so it is off
-by default.  A Krylov method preconditioned by a lagged factorization
-(``snes_lag_preconditioner``) is *not* offered: SNES then marks the preconditioner for
-reuse, so the refactorization of the acceptance test (``converged_inertia``) is skipped and
-its inertia would be stale (measured: wrong stability decisions and 3x the run time).
+by default.  At 160x160 (311,052 unknowns, fronts up to 2,904) BLR pays more: the CPU time
+of two factorizations falls from 40 s to 23 s (cntl_7 = 1e-10, residual 1.5e-6) or 21 s
+(1e-8, residual 2e-4); not yet validated on whole analyses.  A Krylov method
+preconditioned by a lagged factorization (``snes_lag_preconditioner``) is *not* offered:
+SNES then marks the preconditioner for reuse, so the refactorization of the acceptance test
+(``converged_inertia``) is skipped and its inertia would be stale (measured: a different
+stepping and 3x the run time).
 """
 
 from __future__ import annotations
