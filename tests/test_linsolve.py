@@ -35,22 +35,29 @@ def test_option_choices_and_errors():
         linsolve.mumps_options(blr_tolerance=-1.0)
 
 
-def _solve(n: int) -> tuple[np.ndarray, list[int]]:
+def _solve(n: int) -> tuple[np.ndarray, list[int], int]:
+    """Probe displacements, negative pivots per step, and the ordering MUMPS used
+    (INFOG(7)) in a factorization of the Newton solver after the analysis."""
     raw = tomllib.loads(SCENE.read_text())
     raw["output"] = {"figures": [], "fields": False}
     raw["geometry"]["divisions"] = [n, n]
     raw["voltage"]["steps"] = 3
-    out = problem.solve(problem.build(scene.validate(copy.deepcopy(raw))))
+    setup = problem.build(scene.validate(copy.deepcopy(raw)))
+    out = problem.solve(setup)
     assert out.status == "converged", out.message
     u = np.array([out.probes[k]["displacement"] for k in ("O", "A", "B")])
     negative = [s.negative_eigenvalues for r in out.stage_results for s in r.steps]
-    return u, negative
+    solver = problem.static_solver(setup)
+    solver.converged_inertia()
+    used = solver.snes.getKSP().getPC().getFactorMatrix().getMumpsInfog(7)
+    return u, negative, used
 
 
-@pytest.mark.parametrize("ordering", ["pord", "amd", "metis"])
-def test_orderings_give_the_same_solution(ordering, monkeypatch):
-    u0, neg0 = _solve(6)
+@pytest.mark.parametrize("ordering", ["pord", "amd"])
+def test_orderings_reach_mumps_and_give_the_same_solution(ordering, monkeypatch):
+    u0, neg0, used0 = _solve(6)
     monkeypatch.setattr(linsolve, "settings", linsolve.LinearSolverSettings(ordering=ordering))
-    u1, neg1 = _solve(6)
+    u1, neg1, used1 = _solve(6)
+    assert used1 == linsolve.ORDERINGS[ordering] != used0  # the choice is MUMPS's ordering
     assert neg1 == neg0
     assert np.max(np.abs(u1 - u0)) <= 1e-10 * np.max(np.abs(u0))

@@ -98,3 +98,32 @@ def solver_options(n_unknowns: int | None = None, n_ranks: int = 1,
     return {"ksp_type": "preonly", "pc_type": "cholesky",
             **mumps_options(n_unknowns, n_ranks, c.ordering, c.parallel_ordering,
                             c.blr_tolerance, c.memory_relaxation)}
+
+
+def configure_factor(ksp, K, n_ranks: int = 1, config: LinearSolverSettings | None = None) -> None:
+    """Set the MUMPS controls of :func:`mumps_options` on the factor matrix of ``ksp``'s PC.
+
+    The options database cannot carry them: :class:`NewtonSolver` removes its prefixed
+    options right after ``setFromOptions``, before the first factorization, which is when
+    MUMPS reads its ``mat_mumps_*`` options.  So with non-default settings the factor matrix
+    is created here (``PCFactorSetUpMatSolverType`` on the operator ``K``) and its
+    ICNTL/CNTL are set directly (MUMPS applies them at its initialisation).  With the
+    default settings nothing is done.
+    """
+    c = config or settings
+    opts = mumps_options(None, n_ranks, c.ordering, c.parallel_ordering, c.blr_tolerance,
+                         c.memory_relaxation)
+    controls = {k: v for k, v in opts.items() if k.startswith("mat_mumps_")}
+    if not controls:
+        return
+    ksp.setOperators(K, K)
+    pc = ksp.getPC()
+    pc.setFactorSetUpSolverType()
+    F = pc.getFactorMatrix()
+    for key, val in controls.items():
+        kind, idx = key.split("_")[-2], int(key.split("_")[-1])
+        if kind == "icntl":
+            F.setMumpsIcntl(idx, int(val))
+        else:
+            F.setMumpsCntl(idx, float(val))
+

@@ -123,6 +123,7 @@ class NewtonSolver:
                                                    space.mesh.comm.size)}.items():
             opts[prefix + key] = val
         snes.setFromOptions()
+        linsolve.configure_factor(snes.getKSP(), self.K, space.mesh.comm.size)
         for key in list(opts.getAll()):
             if key.startswith(prefix):
                 opts.delValue(key)
