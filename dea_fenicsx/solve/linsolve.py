@@ -5,7 +5,9 @@
 :math:`LDL^T` (``pc_type cholesky``) at every Newton iteration -- the exact Newton step,
 quadratic convergence, and the inertia of each factorized tangent (INFOG(12)) that the
 acceptance test needs.  With the default :data:`settings` the options are exactly the
-historical ones.
+historical ones.  The MUMPS controls themselves are set on the factor matrix by
+:func:`configure_factor` (NewtonSolver clears its prefixed options before MUMPS would read
+them).
 
 MUMPS settings: the ordering ``mat_mumps_icntl_7`` (``"metis"``, ``"pord"``, ``"amd"``,
 ``"amf"``, ``"scotch"``, ``"qamd"``, ``"auto"``), parallel analysis with ParMETIS or
@@ -22,7 +24,8 @@ saves < 15 % of the time there (the largest front has 1,692 rows) while the rela
 residual of a solve grows from 2e-10 to 7e-7 (cntl_7 = 1e-10) or 8e-5 (1e-8), so it is off
 by default.  At 160x160 (311,052 unknowns, fronts up to 2,904) BLR pays more: the CPU time
 of two factorizations falls from 40 s to 23 s (cntl_7 = 1e-10, residual 1.5e-6) or 21 s
-(1e-8, residual 2e-4); not yet validated on whole analyses.  A Krylov method
+(1e-8, residual 2e-4); on the whole 80x80 analysis cntl_7 = 1e-10 kept the Newton
+iterations, inertias and probes (1e-15) and saved 10 % of the factorization time.  A Krylov method
 preconditioned by a lagged factorization (``snes_lag_preconditioner``) is *not* offered:
 SNES then marks the preconditioner for reuse, so the refactorization of the acceptance test
 (``converged_inertia``) is skipped and its inertia would be stale (measured: a different
