@@ -50,6 +50,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dea_fenicsx.solve import linsolve
+
 # The correction that reaches the residual tolerance is solved to LAND times it: the
 # last correction lands well below the tolerance, as a quadratically converging full
 # Newton step does, and the state errors stay those of the full Newton (with the
@@ -142,6 +144,9 @@ class FactorReuse:
         pc.setFactorSolverType("mumps")
         ksp.setFromOptions()
         del opts[prefix + "ksp_gmres_modifiedgramschmidt"]
+        # the scene's MUMPS controls (solve.linsolve; nothing with the defaults)
+        linsolve.configure_factor(ksp, self.P, comm.getSize())
+        ksp.setOperators(self.A, self.P)
         ksp.setComputeEigenvalues(True)
         self.ksp = ksp
         self.factorizations = 0
