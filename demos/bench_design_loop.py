@@ -9,9 +9,12 @@ The electrode optimization of the planar DEA, run in one go with
 * ``+ predictor``: the first-order state change for the design change (one back-solve);
 * ``+ tolerance``: state solves stopped at the objective's accuracy (the dual-weighted
   residual, ``optimization.state_tolerance = 1e-8``: the default);
-* ``+ subspace``: a planar scene on its in-plane subspace (``plate.subspace``, if the
-  schema has it);
+* ``+ subspace``: the planar scene on its in-plane subspace (``plate.subspace``; with
+  the tolerance, this is the default, ``auto``);
 * ``2 ranks``: the default on ``mpiexec -n 2``.
+
+The configurations before ``+ subspace`` run on the full plate (``plate.subspace =
+"full"``), so that each line adds one device to the one before.
 
 Each configuration runs in its own process (``--worker``), with PETSc's event log for
 the counts.  Printed per run: wall time of the loop, its split (state solves, adjoints,
@@ -43,7 +46,7 @@ SCENES = ROOT / "demos" / "scenes"
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
 
 CONFIGS = [
-    ("full Newton", {"solver": {"newton": "full"}}, 1),
+    ("full Newton", {"solver": {"newton": "full"}, "plate": {"subspace": "full"}}, 1),
     ("reuse", {"solver": {"newton": "reuse"},
                "optimization": {"predictor": False, "state_tolerance": 0.0}}, 1),
     ("+ predictor", {"optimization": {"predictor": True, "state_tolerance": 0.0}}, 1),

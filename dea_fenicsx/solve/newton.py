@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import contextlib
 import time
+import weakref
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -136,10 +137,15 @@ class NewtonSolver:
         for key in list(opts.getAll()):
             if key.startswith(prefix):
                 opts.delValue(key)
-        snes.setFunction(self._residual, self.R)
-        snes.setJacobian(self._tangent, self.K)
+        # the callbacks hold the solver weakly: PETSc keeps them in C, out of sight of
+        # Python's cycle collector, so a strong reference would keep every solver (and
+        # its MUMPS factorizations, each holding an MPI communicator) alive for good
+        me = weakref.ref(self)
+        snes.setFunction(lambda s, x, F: me()._residual(s, x, F), self.R)
+        snes.setJacobian(lambda s, x, J, P: me()._tangent(s, x, J, P), self.K)
         if self.options.monitor is not None:
-            snes.setMonitor(lambda _s, it, norm: self.options.monitor(it, norm))
+            monitor = self.options.monitor
+            snes.setMonitor(lambda _s, it, norm: monitor(it, norm))
         self.snes = snes
 
     # -- SNES callbacks ---------------------------------------------------------------

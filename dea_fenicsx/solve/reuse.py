@@ -46,6 +46,7 @@ converged state: the exact count, and the factorization of the next step.
 from __future__ import annotations
 
 import time
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -97,13 +98,14 @@ class ReuseOptions:
 
 
 class _TangentAction:
-    """PETSc python-matrix context: ``y = K(q) v`` by :meth:`NewtonSolver.apply_tangent`."""
+    """PETSc python-matrix context: ``y = K(q) v`` by :meth:`NewtonSolver.apply_tangent`
+    (the solver held weakly, see :class:`newton.NewtonSolver`)."""
 
     def __init__(self, solver):
-        self.solver = solver
+        self.solver = weakref.ref(solver)
 
     def mult(self, _mat, v, y):
-        self.solver.apply_tangent(v, y)
+        self.solver().apply_tangent(v, y)
 
 
 class FactorReuse:
