@@ -49,7 +49,10 @@ def _solve(n: int) -> tuple[np.ndarray, list[int], int]:
     negative = [s.negative_eigenvalues for r in out.stage_results for s in r.steps]
     solver = problem.static_solver(setup)
     solver.converged_inertia()
-    used = solver.snes.getKSP().getPC().getFactorMatrix().getMumpsInfog(7)
+    # the factorization of the exact inertia: the kept one (solver.newton = 'reuse', the
+    # default) or the SNES's
+    ksp = solver.reuse.ksp if solver.reuse is not None else solver.snes.getKSP()
+    used = ksp.getPC().getFactorMatrix().getMumpsInfog(7)
     return u, negative, used
 
 

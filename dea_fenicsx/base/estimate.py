@@ -147,21 +147,26 @@ def estimate(data: dict, counts: dict | None = None, available: int | None = Non
             per_step += 3 * 8.0 * unknowns * (2 if analysis == "optimize_dynamic" else 1)
         history = steps * per_step
     memory = _MEMORY_BASE + solver + levelset_bytes + history
-    # Newton iterations: ~4 per static step, ~3 per time step
+    # factorized Newton iterations: ~4 per static step, ~3 per time step, ~3 per design
+    # iteration and load case, ~4 per ESL case solve (measured on the planar DEA scenes);
+    # with a kept factorization (solver.newton = 'reuse') the equivalents in cost are ~2
+    # per static step (its acceptance factorization and Krylov corrections), ~2 per design
+    # or ESL case solve and ~1.5 per time step (the default and the full planar scenes)
+    reuse = data["solver"]["newton"] == "reuse"
+    per_step, per_time, per_design, per_case = (2.0, 1.5, 2.0, 2.0) if reuse else \
+        (4.0, 3.0, 3.0, 4.0)
     static_steps = data["loads"]["steps"] * bool(data["load"]) + data["voltage"]["steps"] + \
         (data["prestretch"]["steps"] if data["prestretch"]["mode"] == "stage" else 0)
-    newton = 4.0 * static_steps
+    newton = per_step * static_steps
     if analysis == "optimize":
         cases = max(1, len(data["optimization"]["load_cases"]))
-        # a design iteration is one warm-started solve per load case: ~3 Newton iterations
-        # (measured on the planar DEA scenes)
-        newton += data["optimization"]["max_iterations"] * cases * 3.0
+        newton += data["optimization"]["max_iterations"] * cases * per_design
     if analysis in ("dynamic", "optimize_dynamic"):
-        newton += 3.0 * steps
+        newton += per_time * steps
     if analysis == "optimize_dynamic":
         e = data["esl"]
         n_cases = len(e["steps"]) or steps
-        newton = e["max_outer"] * (newton + e["inner_iterations"] * n_cases * 4.0)
+        newton = e["max_outer"] * (newton + e["inner_iterations"] * n_cases * per_case)
     s0, n0, expo = _SECONDS_PER_NEWTON
     seconds = newton * s0 * (unknowns / n0) ** expo + 1e-5 * knots**1.5
     parts = {size_key: solver, "levelset.knots": levelset_bytes, "dynamics.dt": history}

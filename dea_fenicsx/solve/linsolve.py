@@ -113,14 +113,27 @@ def configure_factor(ksp, K, n_ranks: int = 1, config: LinearSolverSettings | No
     ICNTL/CNTL are set directly (MUMPS applies them at its initialisation).  With the
     default settings nothing is done.
     """
+    if not mumps_controls(n_ranks, config):
+        return
+    ksp.setOperators(K, K)
+    set_controls(ksp.getPC(), n_ranks, config)
+
+
+def mumps_controls(n_ranks: int = 1, config: LinearSolverSettings | None = None) -> dict:
+    """The ``mat_mumps_*`` entries of :func:`mumps_options` for ``config`` (empty with the
+    default settings)."""
     c = config or settings
     opts = mumps_options(None, n_ranks, c.ordering, c.parallel_ordering, c.blr_tolerance,
                          c.memory_relaxation)
-    controls = {k: v for k, v in opts.items() if k.startswith("mat_mumps_")}
+    return {k: v for k, v in opts.items() if k.startswith("mat_mumps_")}
+
+
+def set_controls(pc, n_ranks: int = 1, config: LinearSolverSettings | None = None) -> None:
+    """Set :func:`mumps_controls` on the factor matrix of ``pc`` (whose operators are set,
+    before its first factorization); nothing with the default settings."""
+    controls = mumps_controls(n_ranks, config)
     if not controls:
         return
-    ksp.setOperators(K, K)
-    pc = ksp.getPC()
     pc.setFactorSetUpSolverType()
     F = pc.getFactorMatrix()
     for key, val in controls.items():

@@ -146,9 +146,6 @@ class FactorReuse:
         pc.setFactorSolverType("mumps")
         ksp.setFromOptions()
         del opts[prefix + "ksp_gmres_modifiedgramschmidt"]
-        # the scene's MUMPS controls (solve.linsolve; nothing with the defaults)
-        linsolve.configure_factor(ksp, self.P, comm.getSize())
-        ksp.setOperators(self.A, self.P)
         ksp.setComputeEigenvalues(True)
         self.ksp = ksp
         self.factorizations = 0
@@ -180,6 +177,8 @@ class FactorReuse:
         K = self.solver.tangent()
         K.copy(self.P, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
         self.ksp.setOperators(self.A, self.P)
+        if self.factorizations == 0:  # the MUMPS controls of solve.linsolve (none by default)
+            linsolve.set_controls(self.ksp.getPC(), self.P.getComm().getSize())
         self.ksp.setUp()
         pc = self.ksp.getPC()
         # MUMPS's count (Sylvester), plus the out-of-plane block's on the subspace
