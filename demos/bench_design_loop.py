@@ -86,7 +86,10 @@ def worker(raw: dict) -> dict:
     solver = opt.states.solver
     tim = solver.timings
     reuse = solver.reuse
-    per_factor = (tim["tangent"] + tim["transfer"] + fact["time"]) / max(fact["count"], 1)
+    if reuse is not None:  # a refactorization: tangent, transfer, LDL^T (+ the block's)
+        per_factor = reuse.timings["factor"] / max(reuse.factorizations, 1)
+    else:
+        per_factor = (tim["tangent"] + tim["transfer"] + fact["time"]) / max(fact["count"], 1)
     h = opt.history
     out = {"loop": t2 - t1, "build": t1 - t0, "iterations": len(h.objective), "stop": reason,
            "objective": h.objective[-1], "volume": h.volume_fraction[-1],

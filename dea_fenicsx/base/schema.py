@@ -415,7 +415,7 @@ SECTIONS: dict[str, list[Key]] = {
             "Relative accuracy eps of the objective that each state solve must reach: it "
             "stops once the dual-weighted residual |lambda^T R| (the last design's adjoint "
             "lambda: a first-order estimate of the objective's error) is below eps |J| and "
-            "the residual below 1e3 times the solver's tolerance; 0 = always the solver's "
+            "the residual below 1e5 times the solver's tolerance; 0 = always the solver's "
             "tolerance (solver.newton = 'reuse' only).", check=_nonneg),
         Key("predictor", (bool,), True, "-",
             "Start each state solve with the first-order change of the state for the "

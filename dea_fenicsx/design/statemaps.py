@@ -50,8 +50,11 @@ LOG = logging.getLogger(__name__)  # progress at INFO (the CLI shows it, rank 0)
 
 # A state solve stopped by its objective's error (LoadCase.goal) keeps its residual below
 # this many times the solver's own tolerance (bounding the state's, hence the gradient's,
-# error; the measured effect on the gradient is in tests/test_reuse.py).
-GOAL_RESIDUAL = 1e3
+# error: measured on the coarse planar DEA, gradients within 8e-7 and objectives within
+# 2e-9 of full Newton solves of the same designs, tests/test_reuse.py; 1e3 instead of 1e5
+# cost 19 % more Krylov iterations on the default scene, as the Newton iterates jump over
+# the narrower window between it and the solver's tolerance).
+GOAL_RESIDUAL = 1e5
 
 
 @dataclass

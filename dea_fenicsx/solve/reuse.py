@@ -60,14 +60,14 @@ from dea_fenicsx.solve import linsolve
 LAND = 1e-4
 
 
-def forcing(eta: float, norm: float, target: float, options) -> float:
+def forcing(eta: float, norm: float, target: float, options, land: float = LAND) -> float:
     """The relative tolerance of the next correction: ``eta`` (Eisenstat-Walker's, or
     the first one's), unless that correction may reach the residual tolerance ``target``
-    (its inner accuracy within 100 times it) -- then it is the one that lands
-    :data:`LAND` below it."""
+    (its inner accuracy within 100 times it) -- then it is the one that lands ``land``
+    times the target below it."""
     eta = min(options.eta_first, max(eta, options.eta_min))
     if eta * norm <= 100.0 * target:
-        eta = max(LAND * target / norm, options.eta_min)
+        eta = max(land * target / norm, options.eta_min)
     return min(eta, options.eta_first)
 
 
@@ -343,8 +343,12 @@ class FactorReuse:
             while not done(norm):
                 if its >= max_it or not np.isfinite(norm):
                     return False, its
-                target = goal[2] if goal is not None and norm > goal[2] else atol
-                eta = forcing(eta, norm, target, self.options)
+                if goal is not None and norm > goal[2]:
+                    # towards the loose residual bound of the objective's goal: just below
+                    # it, where the goal is checked before a landing correction is spent
+                    eta = forcing(eta, norm, goal[2], self.options, land=0.5)
+                else:
+                    eta = forcing(eta, norm, atol, self.options)
                 F.scale(-1.0)
                 try:
                     self.linear_solve(F, dx, eta)
