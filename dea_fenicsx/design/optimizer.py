@@ -387,15 +387,30 @@ class Optimizer:
 
     # -- the loop -------------------------------------------------------------------------
     def converged(self) -> bool:
+        """The objective changed by less than ``tolerance`` (relative) over the last
+        ``window`` iterations, or -- an HJ loop circling its optimum with a step that
+        shrinks on every setback and grows back on every success -- the best objective of
+        the last ``2 window`` iterations is not better than the best before them by
+        ``tolerance``; and the electrode fraction is within its bound."""
         o, h = self.settings, self.history
         w = o.window
         if len(h.objective) <= w:
             return False
         J = h.objective[-1]
-        change = max(abs(J - h.objective[-1 - j]) for j in range(1, w + 1)) / max(abs(J), 1e-300)
+        scale = max(abs(J), 1e-300)
+        change = max(abs(J - h.objective[-1 - j]) for j in range(1, w + 1)) / scale
         vol_ok = o.volume_fraction <= 0 or h.volume_fraction[-1] <= (
             o.volume_fraction + o.volume_tolerance)
-        return change < o.tolerance and vol_ok
+        if not vol_ok:
+            return False
+        if change < o.tolerance:
+            return True
+        sign = 1.0 if o.maximize else -1.0
+        if len(h.objective) <= 2 * w + 1:
+            return False
+        best_recent = max(sign * np.array(h.objective[-2 * w:]))
+        best_before = max(sign * np.array(h.objective[:-2 * w]))
+        return bool(best_recent - best_before < o.tolerance * scale)
 
     def run(self, checkpoint: Path | None = None, max_iterations: int | None = None) -> str:
         """Iterate until converged or the iteration counter reaches ``max_iterations``
