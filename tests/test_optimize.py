@@ -40,8 +40,12 @@ CASES = [{"voltage": 5000.0, "weight": 0.7}, {"voltage": 3000.0, "weight": 0.3}]
                           ("probe_displacement", ["O"], CASES)])
 def test_gradient_taylor_second_order(objective, probes, cases):
     """|J(a + h da) - J(a) - h dJ.da| must fall like h^2 (FD remainder of a correct
-    gradient); the volume gradient likewise.  Also for a weighted sum of load cases."""
-    opt = make(coarse(objective=objective, probes=probes, load_cases=cases))
+    gradient); the volume gradient likewise.  Also for a weighted sum of load cases.
+    The states are solved to the solver's tolerance (``state_tolerance = 0``): the
+    smallest remainders (1e-11 m) lie below the objective accuracy the design loop asks
+    for by default (1e-8 relative, tested in tests/test_reuse.py)."""
+    opt = make(coarse(objective=objective, probes=probes, load_cases=cases,
+                      state_tolerance=0.0))
     rng = np.random.default_rng(3)
     alpha = opt.alpha0 + 0.02 * np.abs(opt.alpha0).max() * rng.uniform(-1, 1, opt.alpha0.shape)
     ev = opt.evaluate(alpha)

@@ -357,6 +357,7 @@ class PlateStateMap(StateMap):
                 ok, its, _ = solver.solve()
             else:
                 if self.predictor and case.phi is not None:
+                    solver._sync(solver.x)  # the forms see the case's state (w = T q)
                     self._predict(case.phi)
                 goal = None
                 if case.goal is not None and case.lam is not None:
@@ -443,12 +444,15 @@ class PlateStateMap(StateMap):
         return newton.NewtonSolver(dyn_solver.model, dyn_solver.bc_local)
 
     def state_arrays(self) -> dict[str, np.ndarray]:
-        pre = {"q_pre": self.q_pre, "bc_pre": self.bc_pre}
+        pre = {"q_pre": self.q_pre, "bc_pre": self.bc_pre,
+               "stable_inertia": None if self.stable_inertia is None
+               else np.array(self.stable_inertia)}
         return {**{k: v for k, v in pre.items() if v is not None}, **super().state_arrays()}
 
     def load_state(self, data) -> None:
         for k in ("q_pre", "bc_pre"):
             setattr(self, k, data[k] if k in data else None)
+        self.stable_inertia = int(data["stable_inertia"]) if "stable_inertia" in data else None
         super().load_state(data)
 
 
