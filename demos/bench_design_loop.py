@@ -50,7 +50,7 @@ CONFIGS = [
     ("reuse", {"solver": {"newton": "reuse"},
                "optimization": {"predictor": False, "state_tolerance": 0.0}}, 1),
     ("+ predictor", {"optimization": {"predictor": True, "state_tolerance": 0.0}}, 1),
-    ("+ tolerance", {}, 1),
+    ("+ tolerance", {"optimization": {"state_tolerance": 1e-8}}, 1),
     ("+ subspace", {"plate": {"subspace": "in_plane"}}, 1),
     ("2 ranks", {}, 2),
 ]
