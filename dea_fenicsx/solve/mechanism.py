@@ -253,7 +253,6 @@ class _Border:
 
     def _border_tangent(self, x, th):
         """Assemble and factorize K_ff; returns (c1, ca, k) (work vectors, free rows)."""
-        G, _, ea, e1, c1, ca = self._vecs[:6]
         t0 = time.perf_counter()
         self._sync(x)
         self._assemble_tangent_form()
@@ -261,17 +260,8 @@ class _Border:
         K = self.K
         self.model.space.restrict_matrix(self.Kb, K)
         self._add_tangent_terms(K)
-        th_a, dth_a = self._theta_alpha(th)
-        self._b_vector(e1, self._dB(th))
-        self._b_vector(ea, self._dB(th_a))
-        K.mult(e1, c1)
-        K.multTranspose(ea, ca)
-        _, k_rocker = self._rocker_terms(th)
-        self._b_vector(self._vecs[6], self._ddB(th_a))
-        k = ea.dot(c1) + dth_a * G.dot(self._vecs[6]) + k_rocker  # G: from the residual call
+        c1, ca, k = self._border_vectors(th, K.mult, K.multTranspose)
         K.zeroRowsColumns(self.bc_global, diag=self.bc_scale)
-        c1.array[self.bc_local] = 0.0
-        ca.array[self.bc_local] = 0.0
         self.timings["tangent"] += t1 - t0
         self.timings["transfer"] += time.perf_counter() - t1
         ksp = self.snes.getKSP()
@@ -282,13 +272,24 @@ class _Border:
         """:meth:`_border_tangent` without assembling or factorizing anything: :math:`c_1 =
         (K e_1)_f`, :math:`c_a = (K e_a)_f` (the tangent is symmetric) and :math:`k` from
         two matrix-free tangent actions at the current state."""
-        G, _, ea, e1, c1, ca = self._vecs[:6]
         self._sync(x)
+
+        def action(v, y):
+            self.apply_tangent(v, y, constrained=False)
+
+        return self._border_vectors(th, action, action)
+
+    def _border_vectors(self, th, mult, mult_transpose):
+        """The border (c1, ca, k) of the bordered system at rocker angle ``th``:
+        :math:`c_1 = (K e_1)_f`, :math:`c_a = (K^T e_a)_f` and :math:`k` (see the class
+        docstring), with ``mult(v, y)`` / ``mult_transpose(v, y)`` the unconstrained
+        tangent's products (work vectors; G from the last residual call)."""
+        G, _, ea, e1, c1, ca = self._vecs[:6]
         th_a, dth_a = self._theta_alpha(th)
         self._b_vector(e1, self._dB(th))
         self._b_vector(ea, self._dB(th_a))
-        self.apply_tangent(e1, c1, constrained=False)
-        self.apply_tangent(ea, ca, constrained=False)
+        mult(e1, c1)
+        mult_transpose(ea, ca)
         _, k_rocker = self._rocker_terms(th)
         self._b_vector(self._vecs[6], self._ddB(th_a))
         k = ea.dot(c1) + dth_a * G.dot(self._vecs[6]) + k_rocker  # G: from the residual call

@@ -296,9 +296,7 @@ def solve(setup: Setup, newton_log: Callable[[int, float], None] | None = None) 
     t_solve = time.perf_counter() - t0
     history = stage_history(results, names)
     final = setup.space.evaluate(pts) if names else np.zeros((0, 3))
-    probes = {n: {"at": list(setup.plan.probe[i].at), "position": final[i].tolist(),
-                  "displacement": (final[i] - baseline["r"][i]).tolist()}
-              for i, n in enumerate(names)}
+    probes = _probe_records(setup, names, final, baseline["r"])
     mechanism_record = None
     if setup.joints is not None:
         rA, rB = solver.joint_residuals()
@@ -322,6 +320,13 @@ def solve(setup: Setup, newton_log: Callable[[int, float], None] | None = None) 
     return outcome
 
 
+def _probe_records(setup: Setup, names, final: np.ndarray, base) -> dict[str, dict]:
+    """Per probe: its scene point, final position and displacement from ``base``."""
+    return {n: {"at": list(setup.plan.probe[i].at), "position": final[i].tolist(),
+                "displacement": (final[i] - base[i]).tolist()}
+            for i, n in enumerate(names)}
+
+
 def state_outcome(setup: Setup, q: np.ndarray, *, name: str = "design",
                   newton_iterations: int = 0, negative_eigenvalues: int = -1,
                   seconds: float = 0.0) -> Outcome:
@@ -338,9 +343,7 @@ def state_outcome(setup: Setup, q: np.ndarray, *, name: str = "design",
     pts = np.array([setup.probes[n] for n in names]) if names else np.zeros((0, 2))
     base = np.column_stack([setup.scale * pts, np.zeros(len(pts))])
     final = space.evaluate(pts) if names else np.zeros((0, 3))
-    probes = {n: {"at": list(setup.plan.probe[i].at), "position": final[i].tolist(),
-                  "displacement": (final[i] - base[i]).tolist()}
-              for i, n in enumerate(names)}
+    probes = _probe_records(setup, names, final, base)
     voltage, factor = float(model.voltage.value), float(model.load_factor.value)
     step = newton.StepRecord(name, 1.0, voltage, factor, newton_iterations,
                              negative_eigenvalues,
