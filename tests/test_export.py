@@ -217,3 +217,117 @@ def test_run_exports_atomically(tmp_path, monkeypatch):
     assert cli.main(["run", str(scene), "--out", str(out2)]) == 1
     assert not out2.exists()
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".out2")] == []
+
+
+# -- the sharp re-analysis of dynamic and mechanism designs --------------------------------
+def _scene_raw(name):
+    import tomllib
+    from pathlib import Path
+
+    here = Path(__file__).resolve().parents[1] / "demos" / "scenes"
+    return tomllib.loads((here / f"{name}.toml").read_text())
+
+
+def _weighted(traj, probe, direction, steps, values, baseline=None):
+    """sum_i w_i d.u_probe(t_i), w_i = x_i / sum x: the objective from the probe histories
+    (independent of design.dynamic_gradient)."""
+    u = np.array(traj.probes[probe])[steps]
+    w = np.asarray(values, float) / np.sum(values)
+    return float(w @ (u @ np.asarray(direction, float)))
+
+
+def _same_mesh_smoothed(raw, res, tmp_path, expression):
+    """The scene on the sharp analysis' own (conforming) mesh, read back as a mesh file,
+    with the same electrode as an expression through a Heaviside of half-width 1e-9 m: at
+    every quadrature point of that mesh |phi| is far above it (the outline lies on mesh
+    lines), so the indicator is the sharp cell indicator."""
+    from dea_fenicsx.base import scene as scene_mod
+    from dea_fenicsx.solve import problem
+
+    write_mesh(res.mesh.mesh, tmp_path / "conforming.msh")  # frame coordinates
+    raw["scene"]["analysis"] = "dynamic"
+    raw["geometry"] = {"type": "mesh_file", "file": str(tmp_path / "conforming.msh")}
+    raw["electrode"] = {"type": "expression", "expression": expression, "heaviside_width": 1e-9}
+    setup = problem.build(scene_mod.validate(raw))
+    _, traj, _ = problem.analyse_dynamics(setup, keep_states=True)
+    return setup, traj
+
+
+def test_sharp_dynamic_reanalysis_of_an_esl_scene(tmp_path):
+    """An ESL scene re-analysed sharply runs its dynamic analysis and evaluates its
+    time-weighted objective: equal (to the Newton tolerance) to the objective of the
+    probe histories of the same electrode on the same mesh through the smoothed path, and
+    close to the cell indicator on the structured mesh whose lines carry the outline; the
+    static analysis at the peak voltage (what --sharp used to run) is far from it."""
+    import copy
+
+    from dea_fenicsx.base import scene as scene_mod
+    from dea_fenicsx.design import sharp
+    from dea_fenicsx.solve import problem
+
+    raw = _scene_raw("planar_dea_dynamic_optimize")
+    raw["geometry"]["divisions"] = [10, 10]
+    raw["dynamics"].update(dt=0.2)
+    raw["electrode"]["heaviside_width"] = 4e-3
+    raw["levelset"].update(knots=[10, 10], holes=[2, 2], hole_radius=4e-3)
+    values = [1.0, 2.0, 3.0, 4.0, 5.0]
+    raw["esl"].update(steps=[1, 2, 3, 4, 5], weights="whitening", values=values)
+    raw["output"] = {"figures": [], "fields": False}
+    expr = "-0.004 - x"  # the electrode x < -4 mm: its outline x = -4 mm is a mesh line
+    plan = scene_mod.validate(copy.deepcopy(raw))
+    res = sharp.sharp_reanalysis(plan, expression=expr, element_size=4e-3)
+    assert res.analysis == "dynamic" and res.status == "converged"
+    assert res.steps == [1, 2, 3, 4, 5]
+    np.testing.assert_allclose(res.weights, np.array(values) / 15, rtol=1e-15)
+    J = res.objective
+    assert J == pytest.approx(_weighted(res.trajectory, "O", (1, 0, 0), res.steps, values),
+                              rel=1e-12)
+    assert J > 1e-5
+    setup, traj = _same_mesh_smoothed(copy.deepcopy(raw), res, tmp_path, expr)
+    assert setup.model.electrode_area() == pytest.approx(res.setup.model.electrode_area(),
+                                                         rel=1e-12)
+    assert _weighted(traj, "O", (1, 0, 0), res.steps, values) == pytest.approx(J, rel=1e-8)
+    # the cell indicator on the structured 10 x 10 mesh (x = -4 mm is one of its lines)
+    st = copy.deepcopy(raw)
+    st["scene"]["analysis"] = "dynamic"
+    st["electrode"] = {"type": "expression", "expression": expr, "heaviside_width": 1e-9}
+    _, traj_st, _ = problem.analyse_dynamics(problem.build(scene_mod.validate(st)))
+    J_st = _weighted(traj_st, "O", (1, 0, 0), res.steps, values)
+    assert abs(J_st - J) < 0.05 * J  # two sharp-edged discretizations, h = 4 mm
+    static = sharp.sharp_reanalysis(scene_mod.validate({**copy.deepcopy(raw), "scene": {
+        **raw["scene"], "analysis": "optimize"}}), expression=expr, element_size=4e-3)
+    assert static.analysis == "static" and abs(static.objective - J) > 0.3 * J
+
+
+def test_sharp_reanalysis_of_a_mechanism_scene(tmp_path):
+    """The RSSR ESL scene at the coarsest size (12 x 6, three steps): the sharp
+    re-analysis is the mechanism's time integration (joints exact), its objective the
+    weighted u_Z(P) from the rigid linkage, equal to the same electrode's on the same mesh
+    through the smoothed path."""
+    import copy
+
+    from dea_fenicsx.base import scene as scene_mod
+    from dea_fenicsx.design import sharp
+
+    raw = _scene_raw("rssr_optimize")
+    raw["geometry"]["divisions"] = [12, 6]
+    raw["electrode"]["heaviside_width"] = 6e-3
+    raw["levelset"].update(knots=[12, 6], holes=[3, 2], hole_radius=5e-3)
+    values = [1.0, 2.0, 3.0]
+    raw["dynamics"]["t_end"] = 0.16
+    raw["esl"].update(steps=[1, 2, 3], values=values)
+    raw["output"] = {"figures": [], "fields": False}
+    expr = "0.012 - abs(y)"  # a band along AB, its edges y = +-12 mm on mesh lines
+    res = sharp.sharp_reanalysis(scene_mod.validate(copy.deepcopy(raw)), expression=expr,
+                                 element_size=6e-3)
+    assert res.analysis == "dynamic" and res.status == "converged"
+    assert res.setup.joints is not None
+    ex = res.trajectory.extra
+    assert max(max(ex["joint_residual_A"]), max(ex["joint_residual_B"])) < 1e-10
+    J = res.objective
+    # traj.probes of a mechanism are measured from the rigid linkage: the objective's baseline
+    assert J == pytest.approx(_weighted(res.trajectory, "P", (0, 0, 1), [1, 2, 3], values),
+                              rel=1e-12)
+    assert J < -1e-4  # P moves down
+    _, traj = _same_mesh_smoothed(copy.deepcopy(raw), res, tmp_path, expr)
+    assert _weighted(traj, "P", (0, 0, 1), [1, 2, 3], values) == pytest.approx(J, rel=1e-7)

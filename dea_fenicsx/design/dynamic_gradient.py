@@ -34,7 +34,7 @@ import time
 
 import numpy as np
 
-from dea_fenicsx.design import optimizer
+from dea_fenicsx.design import optimizer, statemaps
 from dea_fenicsx.design import weights as weights_
 from dea_fenicsx.solve import dynamic_adjoint, dynamics, mechanism, newton
 
@@ -68,22 +68,9 @@ class DynamicGradient:
             sens.lam_b.x.scatter_forward()
 
     def objective_terms(self, traj, weights=None):
-        """(steps, weights, responses) of the dynamic objective on a trajectory."""
-        e = self.setup.plan.esl
-        steps = list(e.steps) or list(range(1, len(traj.t)))
-        obj, space, states = self.opt.objective, self.setup.space, self.opt.states
-        responses, grads = [], []
-        for i in steps:
-            q = traj.q[i]
-            space.q.x.array[: len(q)] = q
-            space.q.x.scatter_forward()
-            space.prolong()
-            J, g = obj.value_and_gradient(space, states.baseline(obj.points, traj.t[i]))
-            responses.append(J)
-            grads.append(g)
-        w = (np.asarray(weights, float) if weights is not None
-             else weights_.time_step_weights(e.weights, responses, e.values or None))
-        return steps, w, responses, grads
+        """(steps, weights, responses, gradients) of the dynamic objective on a trajectory
+        (:func:`objective_terms`)."""
+        return objective_terms(self.setup, self.opt.objective, traj, weights)
 
     def evaluate(self, alpha: np.ndarray, weights=None, gradient: bool = True) -> dict:
         """Forward (recorded) and adjoint run for the RBF coefficients ``alpha``
@@ -211,6 +198,33 @@ class DynamicGradient:
         g, d = sens.gradient(), sens.work_density()
         static.snes.destroy()
         return g, d
+
+
+def objective_terms(setup, objective, traj, weights=None):
+    """The terms of the dynamic objective :math:`J_{dyn} = \\sum_i w_i J(q_{k_i})` of a
+    built setup on a trajectory with its states (``keep_states``): (steps :math:`k_i` --
+    ``esl.steps``, default every output step after the first --, weights :math:`w_i`,
+    responses :math:`J(q_{k_i})`, gradients :math:`\\partial J/\\partial q`).  ``objective``:
+    a :class:`functionals.Objective`, measured from :func:`statemaps.baseline` at
+    :math:`t_{k_i}`; ``weights`` (default: ``esl.weights`` of the responses) as
+    :func:`weights.time_step_weights`.  The ESL loop's true dynamic objective, the
+    gradient's and a design re-analysis' (``design.sharp``) are this one function."""
+    e = setup.plan.esl
+    steps = list(e.steps) or list(range(1, len(traj.t)))
+    space = setup.space
+    responses, grads = [], []
+    for i in steps:
+        q = traj.q[i]
+        space.q.x.array[: len(q)] = q
+        space.q.x.scatter_forward()
+        space.prolong()
+        J, g = objective.value_and_gradient(space, statemaps.baseline(setup, objective.points,
+                                                                      traj.t[i]))
+        responses.append(J)
+        grads.append(g)
+    w = (np.asarray(weights, float) if weights is not None
+         else weights_.time_step_weights(e.weights, responses, e.values or None))
+    return steps, w, responses, grads
 
 
 def dynamic_gradient(opt_or_setup, alpha: np.ndarray | None = None, weights=None):

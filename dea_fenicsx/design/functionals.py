@@ -69,6 +69,18 @@ class Objective:
         return value, g
 
 
+def scene_objective(plan, scale: float) -> Objective:
+    """The objective of a scene's ``[optimization]`` (``plan``: a :class:`base.plan.Plan`):
+    its probes as reference vertices (frame points over ``scale``, the setup's
+    :math:`\\lambda_p` or 1), its kind and direction -- the optimizer's objective, also the
+    one a re-analysis of its design evaluates (``design.sharp``)."""
+    o = plan.optimization
+    pts = {p.name: (p.at[0] / scale, p.at[1] / scale) for p in plan.probe}
+    if o.objective == "probe_displacement":
+        return Objective("probe_displacement", (pts[o.probes[0]],), tuple(o.direction))
+    return Objective("probe_distance", (pts[o.probes[0]], pts[o.probes[1]]))
+
+
 def _add_point(space, g, point, vector):
     for comp in range(3):
         dofs = point_dofs(space, point, "r", comp)

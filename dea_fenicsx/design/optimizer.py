@@ -138,12 +138,7 @@ class Optimizer:
         return [self.objective]
 
     def _objective(self) -> functionals.Objective:
-        o, lam = self.settings, self.setup.scale
-        pts = {p.name: (p.at[0] / lam, p.at[1] / lam) for p in self.setup.plan.probe}
-        if o.objective == "probe_displacement":
-            return functionals.Objective("probe_displacement", (pts[o.probes[0]],),
-                                     tuple(o.direction))
-        return functionals.Objective("probe_distance", (pts[o.probes[0]], pts[o.probes[1]]))
+        return functionals.scene_objective(self.setup.plan, self.setup.scale)
 
     def set_design(self, alpha: np.ndarray) -> None:
         """Level set at the vertices from RBF coefficients."""

@@ -210,10 +210,9 @@ class StateMap:
         return self.sens.volume_gradient()
 
     def baseline(self, points, time: float | None = None) -> np.ndarray:
-        """Reference positions (frame) of reference ``points`` at the start of actuation."""
-        lam = self.setup.scale
-        lam3 = np.array([lam, lam, 0.0])
-        return np.array([lam3 * np.array([p[0], p[1], 0.0]) for p in points])
+        """Reference positions (frame) of reference ``points`` at the start of actuation
+        (:func:`baseline`)."""
+        return baseline(self.setup, points, time)
 
     def value(self, objective: functionals.Objective, case: LoadCase) -> float:
         """The objective of the case's stored state ``case.q`` (no solve)."""
@@ -522,13 +521,6 @@ class MechanismStateMap(StateMap):
         self._its = solver.iterations - its0
         return self._its
 
-    def baseline(self, points, time: float | None = None) -> np.ndarray:
-        """At time t: where the points are on the rigid linkage then (a design-independent
-        offset); without a time the frame position."""
-        if time is not None:
-            return rigid_positions(self.setup.joints, np.array(points), time)
-        return super().baseline(points, time)
-
     @classmethod
     def _esl_solver(cls, dyn_solver):
         # the whole mechanism: plate rows and the rocker-angle row
@@ -551,6 +543,17 @@ class MechanismStateMap(StateMap):
         super().load_state(data)
         for c, case in enumerate(self.cases):
             case.theta3 = float(data[f"theta_last_{c}"]) if f"theta_last_{c}" in data else None
+
+
+def baseline(setup, points, time: float | None = None) -> np.ndarray:
+    """The design-independent positions an objective's displacement is measured from, of
+    reference ``points`` of a built setup: the frame position :math:`\\lambda_p X`; for a
+    mechanism at time t where the points are on the rigid linkage then."""
+    if setup.joints is not None and time is not None:
+        return rigid_positions(setup.joints, np.array(points), time)
+    lam = setup.scale
+    lam3 = np.array([lam, lam, 0.0])
+    return np.array([lam3 * np.array([p[0], p[1], 0.0]) for p in points])
 
 
 def _system(joints) -> type[StateMap]:

@@ -519,14 +519,18 @@ def main(argv=None) -> int:
                        "electrode.dxf (outline, closed polylines in mm, holes as inner loops), "
                        "electrode.msh (conforming quadrilateral mesh, m, physical groups "
                        "electrode / passive) and electrode.json; with --sharp also the sharp "
-                       "re-analysis on that mesh (sharp.json: smoothed vs sharp objective). "
-                       "Exit 0 done, 2 bad input. See docs/device.md.")
+                       "re-analysis on that mesh with the scene's own analysis and objective "
+                       "(static; dynamic for an ESL optimization, of the plate or the mechanism: "
+                       "the time-weighted objective) against the same objective of the smoothed "
+                       "design (sharp.json). Exit 0 done, 2 bad input, 3 the sharp "
+                       "re-analysis stopped early. See docs/device.md.")
     p.add_argument("result", help="result directory of a run (with design.npz)")
     p.add_argument("--scene", help="scene file (default: the one named in results.json)")
     p.add_argument("--formats", nargs="+", default=["svg", "dxf", "msh"],
                    choices=("svg", "dxf", "msh"), help="files to write (default all)")
     p.add_argument("--sharp", action="store_true",
-                   help="also re-analyse the design with the sharp electrode")
+                   help="also re-analyse the design with the sharp electrode (the "
+                   "scene's own static, dynamic or mechanism analysis)")
     p.add_argument("--element-size", type=float, default=None,
                    help="element size h [m] of the conforming mesh (default the scene's)")
     p.set_defaults(func=_export)

@@ -242,19 +242,45 @@ def run_export(result_dir, *, scene=None, formats=FORMATS, sharp: bool = False,
 
 
 def _sharp(plan, design, record, log) -> dict:
-    res = sharp.sharp_reanalysis(plan, design, expression=None if design else
-                                 _expression_of(plan))
-    smooth = ((record.get("optimization") or {}).get("final_objective"))
-    out = {"objective": plan.optimization.objective, "probes": list(plan.optimization.probes),
-           "smoothed": smooth, "sharp": res.objective,
-           "relative_difference": (None if smooth in (None, 0) or res.objective is None
-                                   else (res.objective - smooth) / abs(smooth)),
-           "status": res.outcome.status, "cells": res.mesh.mesh.num_cells,
-           "element_size": remesh.plan_element_size(sharp.sharp_plan(plan, design, expression=(
-               None if design else _expression_of(plan)))),
-           "electrode_fraction": res.outcome.electrode_fraction}
-    log(f"sharp re-analysis ({out['cells']} cells): objective {res.objective:.6e}"
-        + (f", smoothed {smooth:.6e} ({100 * out['relative_difference']:+.2f} %)"
+    """The sharp re-analysis of a result's design with the scene's own analysis and
+    objective (``design.sharp``), against the smoothed objective of the same design: a
+    static optimization's ``final_objective`` (results.json); for an ESL optimization
+    (dynamic: a plate or a mechanism) the time-weighted dynamic objective of the design
+    re-evaluated on the optimizer's mesh and indicator (``sharp.smoothed_reanalysis``:
+    results.json holds it only for the designs at the start of each outer cycle)."""
+    expression = None if design else _expression_of(plan)
+    res = sharp.sharp_reanalysis(plan, design, expression=expression)
+    opt_rec = record.get("optimization") or {}
+    smooth = {"objective": opt_rec.get("final_objective"),
+              "electrode_fraction": opt_rec.get("final_volume_fraction"),
+              "cells": (record.get("mesh") or {}).get("cells"), "source": "results.json"}
+    if design is not None and res.analysis == "dynamic" and plan.optimizes:
+        smooth = {**sharp.smoothed_reanalysis(plan, design), "source": "re-analysis"}
+    J = smooth.get("objective")
+    out = {"analysis": res.analysis + (" (mechanism)" if res.setup.joints is not None else ""),
+           "objective": plan.optimization.objective, "probes": list(plan.optimization.probes),
+           "smoothed": J, "sharp": res.objective,
+           "relative_difference": (None if J in (None, 0) or res.objective is None
+                                   else (res.objective - J) / abs(J)),
+           "status": res.status, "message": res.message, "cells": res.mesh.mesh.num_cells,
+           "element_size": remesh.plan_element_size(res.setup.plan),
+           "electrode_fraction": res.electrode_fraction,
+           "smoothed_electrode_fraction": smooth.get("electrode_fraction"),
+           "smoothed_cells": smooth.get("cells"), "smoothed_source": smooth["source"]}
+    if res.analysis == "dynamic":
+        out.update(steps=res.steps, weights=res.weights, responses=res.responses,
+                   smoothed_responses=smooth.get("responses"))
+        if res.setup.joints is not None and res.trajectory is not None:
+            ex = res.trajectory.extra
+            out["max_joint_residual"] = max(max(ex["joint_residual_A"]),
+                                            max(ex["joint_residual_B"]))
+    if res.status != "converged":
+        log(f"sharp re-analysis ({out['cells']} cells, {out['analysis']}) stopped: "
+            f"{res.status}: {res.message}")
+        return out
+    log(f"sharp re-analysis ({out['cells']} cells, {out['analysis']}): objective "
+        + (f"{res.objective:.6e}" if res.objective is not None else "none (no objective)")
+        + (f", smoothed {J:.6e} ({100 * out['relative_difference']:+.2f} %)"
            if out["relative_difference"] is not None else ""))
     return out
 
@@ -268,13 +294,18 @@ def _expression_of(plan) -> str:
 
 
 def main(args) -> int:
-    """``dea-fenicsx export``: exit 0 done, 2 bad input (no such directory, no scene)."""
+    """``dea-fenicsx export``: exit 0 done, 2 bad input (no such directory, no scene), 3
+    the sharp re-analysis stopped early (its files written, ``sharp.json`` with the
+    status and no objective)."""
     import sys
 
     try:
-        run_export(args.result, scene=args.scene, formats=tuple(args.formats),
-                   sharp=args.sharp, element_size=args.element_size)
+        summary = run_export(args.result, scene=args.scene, formats=tuple(args.formats),
+                             sharp=args.sharp, element_size=args.element_size)
     except (scene_mod.SceneError, FileNotFoundError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    if args.sharp and summary["sharp"]["status"] != "converged":
+        print(f"stopped: the sharp re-analysis {summary['sharp']['status']}", file=sys.stderr)
+        return 3
     return 0
