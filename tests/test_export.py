@@ -1,6 +1,7 @@
 """Device export and sharp re-analysis: the electrode outline (contour), its SVG and DXF
-files read back, the conforming quadrilateral mesh, the cell-wise indicator and ``run``'s
-``output.export``."""
+files read back, the conforming quadrilateral mesh, the cell-wise indicator, ``run``'s
+``output.export``, and the sharp re-analysis with the scene's own dynamic and mechanism
+analysis and time-weighted objective."""
 
 import re
 import xml.etree.ElementTree as ET
