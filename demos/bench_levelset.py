@@ -38,11 +38,13 @@ HERE = Path(__file__).resolve().parent
 
 
 def variant(spec: str) -> tuple[str, dict]:
-    """A variant from a token: 'none', or '/'-separated 'every=N', 'band=a:b', 'slope=s'
-    (e.g. 'band=0.5:2', 'every=10/slope=4')."""
-    ls = {"reinitialize_every": 0, "reinitialize_band": [0.0, 0.0], "reinitialize_slope": 1.0}
+    """A variant from a token: 'none' (no bound at all), or '/'-separated 'every=N',
+    'band=a:b', 'slope=s' (the re-fit), 'cap=b' (the rescale to mean |grad phi| <= b),
+    'rescale=a:b' (the rescale into [a, b]) (e.g. 'band=0.5:2', 'every=10/slope=4', 'cap=8')."""
+    ls = {"reinitialize_every": 0, "reinitialize_band": [0.0, 0.0], "reinitialize_slope": 1.0,
+          "rescale_band": [0.0, 0.0]}
     if spec == "none":
-        return "no re-fit", ls
+        return "none", ls
     for item in spec.split("/"):
         key, value = item.split("=")
         if key == "every":
@@ -51,8 +53,13 @@ def variant(spec: str) -> tuple[str, dict]:
             ls["reinitialize_band"] = [float(v) for v in value.split(":")]
         elif key == "slope":
             ls["reinitialize_slope"] = float(value)
+        elif key == "cap":
+            ls["rescale_band"] = [0.0, float(value)]
+        elif key == "rescale":
+            ls["rescale_band"] = [float(v) for v in value.split(":")]
         else:
-            raise SystemExit(f"unknown variant item '{item}' (every=N, band=a:b, slope=s)")
+            raise SystemExit(f"unknown variant item '{item}' "
+                             "(every=N, band=a:b, slope=s, cap=b, rescale=a:b)")
     return spec, ls
 
 

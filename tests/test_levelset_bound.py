@@ -141,23 +141,24 @@ def test_bound_level_set_schedule():
     assert h.alpha_max[0] == np.abs(alpha).max() and abs(h.front_gradient_mean[0] - 25) < 0.5
     every = SimpleNamespace(reinitialize_every=3, reinitialize_band=(0.0, 0.0),
                             reinitialize_slope=1.0)
-    assert levelset.bound_level_set(rbf, alpha, 2, every, h) is alpha
+    assert levelset.bound_level_set(rbf, alpha, 2, every, h) == (alpha, None)
     assert not levelset.refitted(h)
-    new = levelset.bound_level_set(rbf, alpha, 3, every, h)
-    assert new is not alpha and 0 < h.reinitialize_shift[-1] < 0.01 * H
+    new, stats = levelset.bound_level_set(rbf, alpha, 3, every, h)
+    assert new is not alpha and stats is None and 0 < h.reinitialize_shift[-1] < 0.01 * H
     assert levelset.refitted(h)
     band = SimpleNamespace(reinitialize_every=0, reinitialize_band=(0.5, 30.0),
                            reinitialize_slope=1.0)
     h = history()
-    assert levelset.bound_level_set(rbf, alpha, 1, band, h) is alpha  # 25 in [0.5, 30]
+    assert levelset.bound_level_set(rbf, alpha, 1, band, h)[0] is alpha  # 25 in [0.5, 30]
     band.reinitialize_band = (0.5, 20.0)
-    assert levelset.bound_level_set(rbf, alpha, 1, band, h) is not alpha
+    assert levelset.bound_level_set(rbf, alpha, 1, band, h)[0] is not alpha
 
 
 def test_scene_keys_checked():
     raw = tomllib.loads((ROOT / "demos/scenes/planar_dea_optimize.toml").read_text())
     for key, bad in (("reinitialize_every", -1), ("reinitialize_band", [-1.0, 2.0]),
-                     ("reinitialize_band", [1.0]), ("reinitialize_slope", 0.0)):
+                     ("reinitialize_band", [1.0]), ("reinitialize_slope", 0.0),
+                     ("rescale_band", [-1.0, 2.0]), ("rescale_band", [1.0, 2.0, 3.0])):
         r = copy.deepcopy(raw)
         r["levelset"][key] = bad
         with pytest.raises(scene.SceneError, match=key):
@@ -185,9 +186,9 @@ def make(raw):
 
 
 def test_refits_keep_the_coefficients_bounded():
-    free = make(_coarse())
+    free = make(_coarse(rescale_band=[0.0, 0.0]))
     free.run()
-    bounded = make(_coarse(reinitialize_every=3))
+    bounded = make(_coarse(reinitialize_every=3, rescale_band=[0.0, 0.0]))
     bounded.run()
     hf, hb = free.history, bounded.history
     assert len(hb.alpha_max) == len(hb.objective) == 12
@@ -204,7 +205,7 @@ def test_refits_keep_the_coefficients_bounded():
 
 def test_resume_with_refits_is_bit_identical(tmp_path):
     ck = tmp_path / "checkpoint.npz"
-    raw = _coarse(reinitialize_every=2)
+    raw = _coarse(reinitialize_every=2, rescale_band=[0.0, 2.0])
     raw["optimization"]["max_iterations"] = 6
     straight = make(raw)
     straight.run()
@@ -217,6 +218,8 @@ def test_resume_with_refits_is_bit_identical(tmp_path):
     resumed.run(ck)
     assert resumed.history.objective == straight.history.objective
     assert resumed.history.reinitialize_shift == straight.history.reinitialize_shift
+    assert resumed.history.rescale_factor == straight.history.rescale_factor
+    assert any(c != 1.0 for c in straight.history.rescale_factor)
     assert np.array_equal(resumed.alpha, straight.alpha)
 
 
@@ -233,3 +236,93 @@ def test_front_of_a_hole_between_the_knots():
     assert np.abs(r - 0.0011).max() < 0.25 * H  # an RBF hole below the knot resolution
     flat = rbf.fit(np.ones(len(k)))
     assert len(rbf.front(flat)) == 0 and rbf.front_gradient(flat) == (0.0, 0.0)
+
+
+# -- the rescale phi -> c phi ---------------------------------------------------------------
+def _two_holes(rbf, steep=7.0):
+    k = rbf.knots
+    d1 = np.hypot(*(k - CENTRE).T) - 0.004
+    d2 = np.hypot(*(k - np.array([-0.01, 0.009])).T) - 0.005
+    return rbf.fit(steep * np.minimum(d1, d2))
+
+
+@pytest.mark.parametrize("c", [1e-3, 0.37, 8.0, 1e6])
+def test_rescale_keeps_the_zero_contour_and_commutes_with_the_hj_update(c):
+    rbf = rbf20()
+    alpha = _two_holes(rbf)
+    seg, seg_c = rbf.front(alpha), rbf.front(c * alpha)
+    # the same contour: the crossings t = v_a / (v_a - v_b) are invariant (to round-off;
+    # a crossing at a node may be cut into one segment more or less)
+    assert len(seg) > 20 and abs(len(seg_c) - len(seg)) <= 4
+    assert distance.contour_distance(seg, seg_c) < 1e-12 * H
+    phi_k = rbf.G @ alpha
+    clear = np.abs(phi_k) > 1e-12 * np.abs(phi_k).max()  # knots not on the front itself
+    assert np.array_equal((rbf.G @ (c * alpha) > 0)[clear], (phi_k > 0)[clear])
+    mean, top = rbf.front_gradient(alpha)
+    mean_c, top_c = rbf.front_gradient(c * alpha)
+    assert abs(mean_c / (c * mean) - 1) < 1e-12 and abs(top_c / (c * top) - 1) < 1e-12
+    # B_i = V_n |grad phi(x_i)| is homogeneous of degree 1 in alpha: the HJ step of the
+    # rescaled level set is the rescaled HJ step (the same front after it)
+    vn = np.cos(rbf.knots[:, 0] / 0.006) * np.sin(rbf.knots[:, 1] / 0.009)
+    rate, rate_c = rbf.hamilton_jacobi_rate(alpha, vn), rbf.hamilton_jacobi_rate(c * alpha, vn)
+    assert np.abs(rate_c - c * rate).max() < 1e-10 * c * np.abs(rate).max()
+    dt = 0.5 * H
+    after, after_c = rbf.front(alpha + dt * rate), rbf.front(c * alpha + dt * rate_c)
+    assert distance.contour_distance(after, after_c) < 1e-9 * H
+    assert distance.contour_distance(after, seg) > 0.05 * H  # and the step did move it
+
+
+def test_rescale_factor_and_bound():
+    assert levelset.rescale_factor(5.0, (0.0, 2.0)) == 0.4
+    assert levelset.rescale_factor(0.5, (1.0, 2.0)) == 2.0
+    assert levelset.rescale_factor(1.5, (1.0, 2.0)) == 1.0
+    assert levelset.rescale_factor(5.0, (0.0, 0.0)) == 1.0  # off
+    assert levelset.rescale_factor(0.0, (1.0, 2.0)) == 1.0  # no front
+    rbf = rbf20()
+    alpha = _two_holes(rbf, steep=25.0)
+    h = SimpleNamespace(alpha_max=[], front_gradient_mean=[], front_gradient_max=[],
+                        reinitialize_shift=[], reinitialize_shift_mean=[], rescale_factor=[])
+    levelset.record_front(rbf, alpha, h)
+    settings = SimpleNamespace(reinitialize_every=0, reinitialize_band=(0.0, 0.0),
+                               reinitialize_slope=1.0, rescale_band=(0.0, 4.0))
+    new, stats = levelset.bound_level_set(rbf, alpha, 1, settings, h)
+    c = h.rescale_factor[-1]
+    assert 0.1 < c < 0.25 and np.array_equal(new, c * alpha)
+    assert abs(stats[0] - 4.0) < 1e-12  # the mean front gradient is put at the cap
+    mean, top = rbf.front_gradient(new, refine=2)  # what record_front would find itself
+    assert abs(mean / stats[0] - 1) < 1e-12 and abs(top / stats[1] - 1) < 1e-12
+    levelset.record_front(rbf, new, h, stats)
+    assert h.front_gradient_mean[-1] == stats[0] and h.rescale_factor[-1] == 1.0
+    # inside the band: unchanged, the statistics still returned
+    same, stats = levelset.bound_level_set(rbf, new, 2, settings, h)
+    assert same is new and abs(stats[0] - 4.0) < 1e-12 and h.rescale_factor[-1] == 1.0
+
+
+def test_stopping_test_ignores_the_jumps_of_refits():
+    from dea_fenicsx.design import optimizer
+
+    # HJ steps that no longer change the objective, and re-fits (after iterations 4, 9,
+    # 14, ...) that each raise it by 0.5 % (a re-fit that steepens a smeared level set)
+    n = 30
+    J = [1.0 + 0.005 * (i // 5) for i in range(n)]
+    shifts = [1e-4 if i % 5 == 4 else 0.0 for i in range(n)]
+    fake = SimpleNamespace(
+        settings=SimpleNamespace(window=5, tolerance=1e-4, volume_fraction=0.5,
+                                 volume_tolerance=1e-3, maximize=True),
+        history=SimpleNamespace(objective=J, reinitialize_shift=shifts,
+                                volume_fraction=[0.4] * n),
+        connectivity=None)
+    fake.stepped_objective = lambda: optimizer.Optimizer.stepped_objective(fake)
+    assert np.allclose(fake.stepped_objective(), 1.0, rtol=0, atol=1e-14)
+    assert optimizer.Optimizer.converged(fake)
+    # the same history without the re-fit marks: every jump is a change and a new best
+    fake.history.reinitialize_shift = [0.0] * n
+    assert np.array_equal(fake.stepped_objective(), J)
+    assert not optimizer.Optimizer.converged(fake)
+    # HJ steps that still improve it between the re-fits: no stop either
+    fake.history.objective = [1.0 + 0.001 * i for i in range(n)]
+    fake.history.reinitialize_shift = shifts
+    assert not optimizer.Optimizer.converged(fake)
+    # a sawtooth of re-fit drops and HJ recoveries whose peaks no longer rise: stop
+    fake.history.objective = [1.0 - 0.01 + 0.0025 * (i % 5) for i in range(n)]
+    assert optimizer.Optimizer.converged(fake)

@@ -206,14 +206,49 @@ class RBFLevelSet:
         return out
 
     def gradient_norm(self, alpha: np.ndarray, points: np.ndarray,
-                      chunk: int = 2_000_000) -> np.ndarray:
-        """:math:`|\\nabla\\varphi(p_k)|` in blocks."""
+                      chunk: int = 4_000_000) -> np.ndarray:
+        """:math:`|\\nabla\\varphi(p_k)|` in blocks: with :math:`w_j = 1/g_j(p)`,
+        :math:`\\nabla\\varphi(p) = p\\sum_j \\alpha_j w_j - \\sum_j \\alpha_j w_j x_j`
+        (two matrix-vector products with one (n, N) matrix instead of an (n, N, 2) array)."""
         out = np.empty(len(points))
         step = max(1, chunk // len(self.knots))
+        xk = self.knots
+        ax = alpha[:, None] * xk  # (N, 2)
         for s in range(0, len(points), step):
-            g = np.einsum("kjd,j->kd", self.gradient_basis(points[s:s + step]), alpha)
-            out[s:s + step] = np.linalg.norm(g, axis=1)
+            p = points[s:s + step]
+            d2 = (p**2).sum(1)[:, None] + (xk**2).sum(1)[None, :] - 2.0 * (p @ xk.T)
+            w = 1.0 / np.sqrt(np.maximum(d2, 0.0) + self.c**2)
+            g = p * (w @ alpha)[:, None] - w @ ax
+            out[s:s + step] = np.hypot(g[:, 0], g[:, 1])
         return out
+
+    def knot_slope(self, alpha: np.ndarray) -> np.ndarray:
+        """:math:`|\\nabla\\varphi(x_k)|` at the knots (two stored (N, N) matrices: the
+        x and y derivatives of the basis at the knots)."""
+        if getattr(self, "_Gxy", None) is None:
+            dG = self.gradient_basis(self.knots)
+            self._Gxy = (np.ascontiguousarray(dG[..., 0]), np.ascontiguousarray(dG[..., 1]))
+        gx, gy = self._Gxy
+        return np.hypot(gx @ alpha, gy @ alpha)
+
+    def _fine_grid(self, refine: int):
+        """The knot grid refined ``refine`` times: its lines (fx, fy) and, if it has at
+        most 4e6 entries, the basis at all its nodes (kept: one matrix-vector product
+        per evaluation of the level set there)."""
+        cache = self.__dict__.setdefault("_fine", {})
+        if refine not in cache:
+            gx, gy = self.grid
+            r = int(refine)
+            fx = np.concatenate([np.linspace(gx[i], gx[i + 1], r + 1)[:-1]
+                                 for i in range(len(gx) - 1)] + [gx[-1:]])
+            fy = np.concatenate([np.linspace(gy[j], gy[j + 1], r + 1)[:-1]
+                                 for j in range(len(gy) - 1)] + [gy[-1:]])
+            basis = None
+            if len(fx) * len(fy) * len(self.knots) <= 4_000_000:
+                X, Y = np.meshgrid(fx, fy)
+                basis = self.basis(np.column_stack([X.ravel(), Y.ravel()]))
+            cache[refine] = (fx, fy, basis)
+        return cache[refine]
 
     def front(self, alpha: np.ndarray, refine: int = 4) -> np.ndarray:
         """The zero contour of :math:`\\varphi` as segments ``(M, 2, 2)``.
@@ -235,20 +270,18 @@ class RBFLevelSet:
         active = corners.any(axis=0) & ~corners.all(axis=0)
         # and the cells with a knot within about one spacing of a zero (|phi| < h |grad phi|):
         # a small hole between the knots changes no knot's sign
-        if not hasattr(self, "_dG"):
-            self._dG = self.gradient_basis(self.knots)
-        slope = np.linalg.norm(np.einsum("kjd,j->kd", self._dG, alpha), axis=1)
+        slope = self.knot_slope(alpha)
         nk = (np.abs(phi_k) < self.spacing * slope).reshape(ny + 1, nx + 1)
         active |= nk[:-1, :-1] | nk[:-1, 1:] | nk[1:, 1:] | nk[1:, :-1]
         if not active.any():
             return np.zeros((0, 2, 2))
         active = binary_dilation(active, structure=np.ones((3, 3), dtype=bool))
         r = int(refine)
-        fx = np.concatenate([np.linspace(gx[i], gx[i + 1], r + 1)[:-1] for i in range(nx)]
-                            + [gx[-1:]])
-        fy = np.concatenate([np.linspace(gy[j], gy[j + 1], r + 1)[:-1] for j in range(ny)]
-                            + [gy[-1:]])
+        fx, fy, basis = self._fine_grid(r)
         fine_cells = np.repeat(np.repeat(active, r, axis=0), r, axis=1)
+        if basis is not None:  # all the fine nodes at once (the mask keeps the cells)
+            vals = (basis @ alpha).reshape(len(fy), len(fx))
+            return _distance.marching_squares(fx, fy, vals, cells=fine_cells)
         nodes = np.zeros((len(fy), len(fx)), dtype=bool)
         for dj in (0, 1):
             for di in (0, 1):
@@ -319,46 +352,92 @@ def hole_array(box, counts, radius: float) -> list[dict]:
     return shapes
 
 
-def record_front(rbf: RBFLevelSet, alpha: np.ndarray, history) -> None:
+def record_front(rbf: RBFLevelSet, alpha: np.ndarray, history, stats=None) -> None:
     """Append the level set's scale of the design ``alpha`` to an optimization history:
     ``alpha_max`` = max |alpha|, ``front_gradient_mean`` / ``front_gradient_max`` = the
     mean (length-weighted) and largest |grad phi| over the zero contour
-    (:meth:`RBFLevelSet.front_gradient`), and ``reinitialize_shift`` /
-    ``reinitialize_shift_mean`` = 0 (set by :func:`bound_level_set` if the design is
-    re-fitted after this iteration).  The contour is found on the knot grid refined twice
-    (a statistic: the re-fit itself refines 4 times)."""
-    mean, top = rbf.front_gradient(alpha, refine=2)
+    (:meth:`RBFLevelSet.front_gradient`, the contour on the knot grid refined twice: a
+    statistic, the re-fit itself refines 4 times), ``reinitialize_shift`` /
+    ``reinitialize_shift_mean`` = 0 and ``rescale_factor`` = 1 (set by
+    :func:`bound_level_set` if the design is re-fitted or rescaled after this
+    iteration).  ``stats`` = (mean, max) of ``alpha`` if already known (returned by
+    :func:`bound_level_set` for the design it returned): the front is then not sought
+    again."""
+    mean, top = rbf.front_gradient(alpha, refine=2) if stats is None else stats
     history.alpha_max.append(float(np.abs(alpha).max()))
-    history.front_gradient_mean.append(mean)
-    history.front_gradient_max.append(top)
+    history.front_gradient_mean.append(float(mean))
+    history.front_gradient_max.append(float(top))
     history.reinitialize_shift.append(0.0)
     history.reinitialize_shift_mean.append(0.0)
+    if hasattr(history, "rescale_factor"):
+        history.rescale_factor.append(1.0)
+
+
+def rescale_factor(mean: float, band) -> float:
+    """The factor :math:`c > 0` of the rescale :math:`\\varphi \\to c\\varphi` that puts
+    the mean front gradient ``mean`` into ``band`` = [a, b]: b/mean above it, a/mean
+    below it, 1 inside it (to a relative 1e-9), without a front (``mean`` = 0) or with
+    the band off (b <= a).
+
+    The zero contour of :math:`c\\varphi` is that of :math:`\\varphi` exactly (the knot
+    values' signs, the bilinear interpolant's zeros and the RBF's zeros are all
+    invariant), and the HJ update commutes with it: :math:`B_i = V_n|\\nabla\\varphi|`
+    is homogeneous of degree 1 in :math:`\\alpha`, the normalised work velocity
+    :math:`V_n` and the volume multiplier :math:`\\ell` (a root of the area in
+    :math:`\\varphi_a - \\ell\\varphi_b`) do not depend on :math:`c` except through the
+    state.  The state sees :math:`c` only through the smoothed Heaviside, whose band
+    :math:`|\\varphi| < \\Delta` is :math:`\\Delta/(c|\\nabla\\varphi|)` wide in metres."""
+    lo, hi = band
+    if not hi > lo or mean <= 0:
+        return 1.0
+    if mean > hi * (1 + 1e-9):  # (a design put at an end is inside it, to round-off)
+        return hi / mean
+    if mean < lo * (1 - 1e-9):
+        return lo / mean
+    return 1.0
 
 
 def bound_level_set(rbf: RBFLevelSet, alpha: np.ndarray, iteration: int, settings,
-                    history) -> np.ndarray:
-    """The HJ update ``alpha`` of the optimizer's iteration ``iteration`` (1, 2, ...),
-    re-fitted to ``settings.reinitialize_slope`` times the signed distance to its zero
-    contour (:meth:`RBFLevelSet.reinitialize`) when ``settings.reinitialize_every`` =
-    N > 0 divides ``iteration``, or when the mean |grad phi| over the front of the design
-    just evaluated (``history.front_gradient_mean[-1]``) lies outside
-    ``settings.reinitialize_band`` = [a, b] (b > a); else unchanged.  The measured
-    displacement of the front goes to ``history.reinitialize_shift[-1]`` (max) and
-    ``reinitialize_shift_mean[-1]``.  Deterministic in its arguments (a resumed run
-    re-fits at the same iterations: nothing to checkpoint beyond the history)."""
+                    history) -> tuple[np.ndarray, tuple[float, float] | None]:
+    """Bound the HJ update ``alpha`` of the optimizer's iteration ``iteration`` (1, 2, ...).
+
+    1. The re-fit: to ``settings.reinitialize_slope`` times the signed distance to its
+       zero contour (:meth:`RBFLevelSet.reinitialize`) when
+       ``settings.reinitialize_every`` = N > 0 divides ``iteration``, or when the mean
+       |grad phi| over the front of the design just evaluated
+       (``history.front_gradient_mean[-1]``) lies outside ``settings.reinitialize_band``
+       = [a, b] (b > a).  The measured displacement of the front goes to
+       ``history.reinitialize_shift[-1]`` (max) and ``reinitialize_shift_mean[-1]``.
+    2. The rescale: if ``settings.rescale_band`` = [a, b] is on (b > a), the mean
+       |grad phi| over the front of the (re-fitted) update is measured and, outside
+       [a, b], the coefficients are multiplied by :func:`rescale_factor`, which goes
+       to ``history.rescale_factor[-1]``: the front does not move.
+
+    Returns the bounded coefficients and, if step 2 measured them, the (mean, max)
+    front gradient of the returned design (for :func:`record_front`), else None.
+    Deterministic in its arguments (a resumed run re-fits and rescales at the same
+    iterations: nothing to checkpoint beyond the history)."""
     every = settings.reinitialize_every
     lo, hi = settings.reinitialize_band
     due = every > 0 and iteration % every == 0
     if hi > lo and history.front_gradient_mean:
         g = history.front_gradient_mean[-1]  # 0: no front
         due = due or bool(g > 0 and not lo <= g <= hi)
-    if not due:
-        return alpha
-    new, shift = rbf.reinitialize(alpha, slope=settings.reinitialize_slope)
-    if history.reinitialize_shift:
-        history.reinitialize_shift[-1] = shift["max"]
-        history.reinitialize_shift_mean[-1] = shift["mean"]
-    return new
+    if due:
+        alpha, shift = rbf.reinitialize(alpha, slope=settings.reinitialize_slope)
+        if history.reinitialize_shift:
+            history.reinitialize_shift[-1] = shift["max"]
+            history.reinitialize_shift_mean[-1] = shift["mean"]
+    band = getattr(settings, "rescale_band", (0.0, 0.0))
+    if not band[1] > band[0]:
+        return alpha, None
+    mean, top = rbf.front_gradient(alpha, refine=2)
+    c = rescale_factor(mean, band)
+    if c != 1.0:
+        alpha, mean, top = c * alpha, c * mean, c * top
+        if getattr(history, "rescale_factor", None):
+            history.rescale_factor[-1] = c
+    return alpha, (mean, top)
 
 
 def refitted(history) -> bool:

@@ -65,6 +65,7 @@ class History:
     front_gradient_max: list = field(default_factory=list)  # 0 (both): no front
     reinitialize_shift: list = field(default_factory=list)  # m, max; 0 = no re-fit
     reinitialize_shift_mean: list = field(default_factory=list)  # m, mean over the front
+    rescale_factor: list = field(default_factory=list)  # phi -> c phi after it; 1 = none
 
 
 class Optimizer:
@@ -411,19 +412,39 @@ class Optimizer:
         return True
 
     # -- the loop -------------------------------------------------------------------------
+    def stepped_objective(self) -> np.ndarray:
+        """The objective history without the jumps of the re-fits: :math:`\\tilde J_i = J_i -
+        \\sum_{k \\le i,\\ k \\in R}(J_k - J_{k-1})`, :math:`R` the iterations whose design
+        was re-fitted after the one before (``history.reinitialize_shift[k - 1] > 0``): the
+        change that the HJ steps alone made.  The history itself without re-fits (and
+        the same float values)."""
+        J = np.array(self.history.objective, dtype=float)
+        shifts = np.array(self.history.reinitialize_shift[: max(len(J) - 1, 0)], dtype=float)
+        jumps = np.zeros(len(J))
+        if len(shifts) and (shifts > 0).any():
+            fitted = np.flatnonzero(shifts > 0) + 1  # the iterations after a re-fit
+            jumps[fitted] = J[fitted] - J[fitted - 1]
+            return J - np.cumsum(jumps)
+        return J
+
     def converged(self) -> bool:
         """The objective changed by less than ``tolerance`` (relative) over the last
         ``window`` iterations, or -- an HJ loop circling its optimum with a step that
         shrinks on every setback and grows back on every success -- the best objective of
         the last ``2 window`` iterations is not better than the best before them by
-        ``tolerance``; and the electrode fraction is within its bound."""
+        ``tolerance``; and the electrode fraction is within its bound.  The first test reads
+        :meth:`stepped_objective` (a re-fit's jump in the objective is not a change made by
+        an HJ step: HJ steps that no longer change the design stop the run, whatever the
+        re-fits do), the second the objective itself (the peaks of a sawtooth of re-fits
+        and recoveries that no longer rise stop it)."""
         o, h = self.settings, self.history
         w = o.window
         if len(h.objective) <= w:
             return False
-        J = h.objective[-1]
-        scale = max(abs(J), 1e-300)
-        change = max(abs(J - h.objective[-1 - j]) for j in range(1, w + 1)) / scale
+        Js = self.stepped_objective()
+        J = Js[-1]
+        scale = max(abs(h.objective[-1]), 1e-300)
+        change = max(abs(J - Js[-1 - j]) for j in range(1, w + 1)) / scale
         vol_ok = o.volume_fraction <= 0 or h.volume_fraction[-1] <= (
             o.volume_fraction + o.volume_tolerance)
         if not vol_ok or (self.connectivity is not None and self.connectivity.active
@@ -450,7 +471,7 @@ class Optimizer:
         o = self.settings
         limit = o.max_iterations if max_iterations is None else max_iterations
         update = self._hj_update if o.method == "hamilton_jacobi" else self._mma_update
-        alpha_prev, halvings = None, 0
+        alpha_prev, halvings, front_stats = None, 0, None
         while self.iteration < limit:
             interrupt.check()  # a safe point: the last iteration is checkpointed
             try:
@@ -463,6 +484,7 @@ class Optimizer:
                 halvings += 1
                 self.alpha = 0.5 * (alpha_prev + self.alpha)
                 self.tau = max(0.5 * self.tau, 1e-3 * o.step)
+                front_stats = None
                 LOG.info(f"iteration {self.iteration:4d}: {err}; design step halved")
                 continue
             halvings = 0
@@ -478,7 +500,7 @@ class Optimizer:
                 getattr(h, k).append(float(v))
             if "temperature" in ev:
                 self.connectivity.record(ev)
-            levelset.record_front(self.rbf, self.alpha_evaluated, h)
+            levelset.record_front(self.rbf, self.alpha_evaluated, h, front_stats)
             LOG.info(f"iteration {self.iteration:4d}  J = {ev['J']:.6e}  "
                      f"volume = {ev['V']:.4f}  Newton its = {ev['its']:3d}  "
                      f"solve {ev['t_solve']:.2f} s  adjoint {ev['t_adjoint']:.3f} s  "
@@ -488,9 +510,10 @@ class Optimizer:
                 self.set_design(self.alpha)
                 return "converged"
             alpha_prev, self.alpha = self.alpha, new_alpha
-            if o.method == "hamilton_jacobi":  # keep phi a signed distance (a bounded alpha)
-                self.alpha = levelset.bound_level_set(self.rbf, self.alpha, self.iteration + 1,
-                                                      self.setup.plan.levelset, h)
+            front_stats = None  # the front gradient of the next design, if the bound has it
+            if o.method == "hamilton_jacobi":  # keep phi well scaled (a bounded alpha)
+                self.alpha, front_stats = levelset.bound_level_set(
+                    self.rbf, self.alpha, self.iteration + 1, self.setup.plan.levelset, h)
             self.iteration += 1
             if checkpoint is not None:
                 self.save(checkpoint)
