@@ -10,9 +10,11 @@ electrode fraction.
 
     python demos/bench_levelset.py [--iterations 300] [--quick]
         [--variants "none band=0.5:2 band=4:16/slope=8"]
-        [--figure docs/levelset_bound.png] [--no-default-job]
+        [--figure docs/levelset_bound.png] [--no-default-job | --default-job-only]
 
-``--quick``: the 10 x 10 scene of the tests, 60 iterations.  Run with
+Variants: ``none`` (no bound), ``cap=b`` (the rescale ``levelset.rescale_band = [0, b]``;
+the default is ``cap=1e8``), ``rescale=a:b``, the re-fits ``every=N``, ``band=a:b``,
+``slope=s``, joined by ``/``.  ``--quick``: the 10 x 10 scene of the tests, 60 iterations.  Run with
 ``OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1``.
 """
 
@@ -31,7 +33,7 @@ import dolfinx_solver  # noqa: F401
 import numpy as np
 
 from dea_fenicsx.base import scene
-from dea_fenicsx.design import optimizer
+from dea_fenicsx.design import optimizer, sharp
 from dea_fenicsx.solve import problem
 
 HERE = Path(__file__).resolve().parent
@@ -96,6 +98,10 @@ def main():
     ap.add_argument("--from-json", default=None,
                     help="only print and plot the histories of an earlier --json run")
     ap.add_argument("--no-default-job", action="store_true")
+    ap.add_argument("--no-sharp", action="store_true",
+                    help="without the sharp re-analysis of the default job's designs")
+    ap.add_argument("--default-job-only", action="store_true",
+                    help="only the default job with its own stopping test (the second table)")
     ap.add_argument("--designs", default=None,
                     help="also draw the final electrode of each variant to this PNG")
     args = ap.parse_args()
@@ -110,7 +116,7 @@ def main():
             runs[name] = (SimpleNamespace(**h), t, spacing)
         its = len(next(iter(runs.values()))[0].objective)
         variants = []
-    for name, ls in variants:
+    for name, ls in [] if args.default_job_only else variants:
         # stopping test off: a window longer than the run
         o, _, t = run(raw, ls, {"max_iterations": its, "tolerance": 1e-12, "window": its + 1})
         runs[name] = (o.history, t, o.rbf.spacing)
@@ -118,46 +124,58 @@ def main():
                          o.setup.model.heaviside_width)
         print(f"{name}: {its} iterations in {t:.1f} s", flush=True)
 
-    print(f"\n{its} iterations, stopping test off ({'10x10' if args.quick else '20x20'}; "
-          "shift: the largest over the re-fits of the front's max and mean displacement):")
-    print("| variant | final J [m] | best J [m] | max |alpha| | max mean |grad phi| | "
-          "max max |grad phi| | final mean |grad phi| | re-fits | shift / h: max, mean | "
-          "time [s] |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
-    for name, (h, t, sp) in runs.items():
-        shifts = np.array(h.reinitialize_shift)
-        n_fit = int((shifts > 0).sum())
-        means = np.array(h.reinitialize_shift_mean)[shifts > 0]
-        mean = means.max() / sp if len(means) else 0.0
-        print(f"| {name} | {h.objective[-1]:.6e} | {max(h.objective):.6e} | "
-              f"{max(h.alpha_max):.3g} | {np.nanmax(h.front_gradient_mean):.3g} | "
-              f"{np.nanmax(h.front_gradient_max):.3g} | {h.front_gradient_mean[-1]:.3g} | "
-              f"{n_fit} | {shifts.max() / sp:.3f}, {mean:.3f} | {t:.1f} |")
-    names = list(runs)
-    print("\nobjective history side by side [m]:")
-    print("| iteration | " + " | ".join(names) + " |")
-    print("|---" * (len(names) + 1) + "|")
-    for i in sorted(set(list(range(0, its, max(1, its // 15))) + [its - 1])):
-        print(f"| {i} | " + " | ".join(f"{runs[n][0].objective[i]:.6e}" for n in names) + " |")
+    if runs:
+        print(f"\n{its} iterations, stopping test off ({'10x10' if args.quick else '20x20'}; "
+              "shift: the largest over the re-fits of the front's max and mean displacement):")
+        print("| variant | final J [m] | best J [m] | max |alpha| | max mean |grad phi| | "
+              "max max |grad phi| | final mean |grad phi| | re-fits | shift / h: max, mean | "
+              "time [s] |")
+        print("|---|---|---|---|---|---|---|---|---|---|")
+        for name, (h, t, sp) in runs.items():
+            shifts = np.array(h.reinitialize_shift)
+            n_fit = int((shifts > 0).sum())
+            means = np.array(h.reinitialize_shift_mean)[shifts > 0]
+            mean = means.max() / sp if len(means) else 0.0
+            print(f"| {name} | {h.objective[-1]:.6e} | {max(h.objective):.6e} | "
+                  f"{max(h.alpha_max):.3g} | {np.nanmax(h.front_gradient_mean):.3g} | "
+                  f"{np.nanmax(h.front_gradient_max):.3g} | {h.front_gradient_mean[-1]:.3g} | "
+                  f"{n_fit} | {shifts.max() / sp:.3f}, {mean:.3f} | {t:.1f} |")
+        names = list(runs)
+        print("\nobjective history side by side [m]:")
+        print("| iteration | " + " | ".join(names) + " |")
+        print("|---" * (len(names) + 1) + "|")
+        for i in sorted(set(list(range(0, its, max(1, its // 15))) + [its - 1])):
+            print(f"| {i} | " + " | ".join(f"{runs[n][0].objective[i]:.6e}" for n in names) + " |")
 
-    if args.json and variants:
-        Path(args.json).write_text(json.dumps({n: {**h.__dict__, "time": t}
-                                               for n, (h, t, _) in runs.items()}))
-    _plot(runs, Path(args.figure), its)
-    if args.designs and designs:
-        _plot_designs(runs, designs, Path(args.designs), its)
+        if args.json and variants:
+            Path(args.json).write_text(json.dumps({n: {**h.__dict__, "time": t}
+                                                   for n, (h, t, _) in runs.items()}))
+        _plot(runs, Path(args.figure), its)
+        if args.designs and designs:
+            _plot_designs(runs, designs, Path(args.designs), its)
 
     if not args.no_default_job and variants:
-        print("\nthe default job (its own stopping test):")
+        print("\nthe default job (its own stopping test; sharp: the sharp re-analysis of the "
+              "final design, design.sharp_reanalysis, as `dea-fenicsx export --sharp`):")
         print("| variant | stop | iterations | final J [m] | fraction | max |alpha| | "
-              "max mean |grad phi| | time [s] |")
-        print("|---|---|---|---|---|---|---|---|")
+              "max mean |grad phi| | max max |grad phi| | rescales | re-fits | sharp J [m] | "
+              "time [s] |")
+        print("|---|---|---|---|---|---|---|---|---|---|---|---|")
         for name, ls in variants:
             o, reason, t = run(raw, ls, {})
             h = o.history
+            sharp_j = float("nan")
+            if not args.no_sharp:
+                design = {"knots": o.rbf.knots, "alpha": o.alpha_evaluated,
+                          "shape_parameter": o.rbf.c}
+                sharp_j = sharp.sharp_reanalysis(o.setup.plan, design).objective
             print(f"| {name} | {reason} | {len(h.objective)} | {h.objective[-1]:.6e} | "
                   f"{h.volume_fraction[-1]:.4f} | {max(h.alpha_max):.3g} | "
-                  f"{np.nanmax(h.front_gradient_mean):.3g} | {t:.1f} |", flush=True)
+                  f"{np.nanmax(h.front_gradient_mean):.3g} | "
+                  f"{np.nanmax(h.front_gradient_max):.3g} | "
+                  f"{sum(c != 1.0 for c in h.rescale_factor)} | "
+                  f"{sum(x > 0 for x in h.reinitialize_shift)} | {sharp_j:.6e} | {t:.1f} |",
+                  flush=True)
 
 
 def _plot(runs, path: Path, its: int) -> None:

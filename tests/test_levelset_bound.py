@@ -185,9 +185,51 @@ def make(raw):
     return optimizer.Optimizer(problem.build(scene.validate(raw)))
 
 
-def test_refits_keep_the_coefficients_bounded():
+@pytest.fixture(scope="module")
+def free_run():
+    """The coarse scene, 12 iterations, neither re-fit nor rescale."""
     free = make(_coarse(rescale_band=[0.0, 0.0]))
     free.run()
+    return free
+
+
+def test_rescale_keeps_the_coefficients_and_the_front_gradient_bounded(free_run):
+    capped = make(_coarse(rescale_band=[0.0, 2.0]))
+    capped.run()
+    hf, hc = free_run.history, capped.history
+    print("free:", hf.alpha_max, hf.front_gradient_mean, "\ncapped:", hc.alpha_max,
+          hc.front_gradient_mean, hc.rescale_factor)
+    assert len(hc.rescale_factor) == len(hc.objective) == 12
+    n = sum(c != 1.0 for c in hc.rescale_factor)
+    assert n >= 8 and all(0 < c < 1 for c in hc.rescale_factor if c != 1.0)
+    # every design evaluated has its mean front gradient at or below the cap ...
+    assert max(hc.front_gradient_mean) <= 2.0 * (1 + 1e-9)
+    assert hc.front_gradient_mean[-1] == pytest.approx(2.0, rel=1e-9)
+    # ... and this is the level set's own statistic, not just the bound's bookkeeping
+    assert capped.rbf.front_gradient(capped.alpha_evaluated, refine=2)[0] == pytest.approx(
+        hc.front_gradient_mean[-1], rel=1e-9)
+    # the free run steepens geometrically (measured: x40 in 12 iterations), the capped not
+    assert hf.front_gradient_mean[-1] > 20 and hf.alpha_max[-1] > 20 * hf.alpha_max[0]
+    assert max(hc.alpha_max) < 8 * hc.alpha_max[0], hc.alpha_max
+    assert max(hc.front_gradient_max) < 8.0
+    # identical to the free run until the first rescale
+    first = hc.rescale_factor.index(next(c for c in hc.rescale_factor if c != 1.0))
+    assert hc.objective[: first + 1] == hf.objective[: first + 1]
+
+
+@pytest.mark.slow
+def test_a_capped_run_stops_by_itself():
+    """The coarse scene with its own stopping test (tolerance 1e-4, window 5) and the
+    rescale acting from the third iteration: it converges (measured: 23 iterations)."""
+    raw = _coarse(rescale_band=[0.0, 2.0])
+    raw["optimization"].update(max_iterations=60, tolerance=1e-4, window=5)
+    o = make(raw)
+    assert o.run() == "converged" and len(o.history.objective) < 60
+    assert max(o.history.front_gradient_mean) <= 2.0 * (1 + 1e-9)
+
+
+def test_refits_keep_the_coefficients_bounded(free_run):
+    free = free_run
     bounded = make(_coarse(reinitialize_every=3, rescale_band=[0.0, 0.0]))
     bounded.run()
     hf, hb = free.history, bounded.history

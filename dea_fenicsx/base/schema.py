@@ -473,12 +473,14 @@ SECTIONS: dict[str, list[Key]] = {
             "HJ: |grad phi| at the front after a re-fit (the target is this times the signed "
             "distance; the smoothed Heaviside's band is then heaviside_width / slope wide).",
             check=_positive),
-        Key("rescale_band", (list,), [0.0, 0.0], "-",
+        Key("rescale_band", (list,), [0.0, 1.0e8], "-",
             "HJ: after every update (and re-fit), if the mean |grad phi| over the zero "
             "contour is outside [a, b], multiply the RBF coefficients by the positive factor "
             "that puts it at the nearer end (phi -> c phi: the zero contour does not move; "
-            "the smoothed Heaviside's band stays heaviside_width / b wide or wider); "
-            "[0, 0] (b <= a) = off.",
+            "the smoothed Heaviside's band stays heaviside_width / b wide or wider); the "
+            "default b = 1e8 is above what the default job reaches (1.75e7 in its 58 "
+            "iterations) and bounds longer runs; a smaller b costs smoothed objective "
+            "(docs/optimization.md); [0, 0] (b <= a) = off.",
             check=lambda v: _pair(v) or (None if min(v) >= 0 else "a list of 2 numbers >= 0")),
     ],
     "output": [
