@@ -1,21 +1,24 @@
 """Benchmark: a bounded level set.  The HJ optimization of the default main job
 (``planar_dea_optimize.toml``, 20 x 20, knots on the vertices) run for a fixed number of
-iterations with the stopping test off, with and without the periodic re-fit of the RBF
-coefficients to the signed distance to the zero contour (``levelset.reinitialize_every``,
+iterations with the stopping test off, without a bound, with the rescale of the RBF
+coefficients (``levelset.rescale_band``: phi -> c phi, the front kept) and with the
+re-fit to the signed distance to the zero contour (``levelset.reinitialize_every``,
 ``levelset.reinitialize_band``).  Printed side by side: the objective history, max |alpha|
 and |grad phi| over the zero contour (mean, max), the front's displacement by each re-fit
 (in knot spacings) and the run time; plotted to ``docs/levelset_bound.png``.  Then the
-default job itself (its own stopping test) with each variant: objective, iterations,
-electrode fraction.
+default job itself (its own stopping test) with each variant: stop reason, iterations,
+objective, electrode fraction, the bounds' counts and the sharp re-analysis of the final
+design (``design.sharp.sharp_reanalysis``, what ``dea-fenicsx export --sharp`` runs).
 
     python demos/bench_levelset.py [--iterations 300] [--quick]
-        [--variants "none band=0.5:2 band=4:16/slope=8"]
+        [--variants "none cap=1e8 cap=8 band=4:16/slope=8"]
         [--figure docs/levelset_bound.png] [--no-default-job | --default-job-only]
+        [--no-sharp]
 
 Variants: ``none`` (no bound), ``cap=b`` (the rescale ``levelset.rescale_band = [0, b]``;
 the default is ``cap=1e8``), ``rescale=a:b``, the re-fits ``every=N``, ``band=a:b``,
-``slope=s``, joined by ``/``.  ``--quick``: the 10 x 10 scene of the tests, 60 iterations.  Run with
-``OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1``.
+``slope=s``, joined by ``/``.  ``--quick``: the 10 x 10 scene of the tests, 60
+iterations.  Run with ``OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1``.
 """
 
 from __future__ import annotations
@@ -90,9 +93,9 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--iterations", type=int, default=None)
     ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--variants", default="none band=0.5:2 band=4:16/slope=8",
-                    help="space-separated variants: none, every=N, band=a:b, slope=s "
-                         "joined by '/'")
+    ap.add_argument("--variants", default="none cap=1e8 cap=8 band=4:16/slope=8",
+                    help="space-separated variants: none, cap=b, rescale=a:b, every=N, band=a:b, "
+                         "slope=s (joined by '/')")
     ap.add_argument("--figure", default=str(HERE.parent / "docs" / "levelset_bound.png"))
     ap.add_argument("--json", default=None, help="also write the histories here")
     ap.add_argument("--from-json", default=None,

@@ -372,3 +372,25 @@ def test_stopping_test_ignores_the_jumps_of_refits():
     # a sawtooth of re-fit drops and HJ recoveries whose peaks no longer rise: stop
     fake.history.objective = [1.0 - 0.01 + 0.0025 * (i % 5) for i in range(n)]
     assert optimizer.Optimizer.converged(fake)
+
+
+def test_fast_front_statistics_match_the_direct_formulas():
+    """The matrix-vector |grad phi| and the cached fine-grid evaluation of the front
+    against the (n, N, 2) basis gradient and the evaluation of the active nodes only."""
+    rbf = rbf20()
+    alpha = _two_holes(rbf, steep=3.0)
+    pts = np.random.default_rng(3).uniform(-0.02, 0.02, (500, 2))
+    direct = np.linalg.norm(np.einsum("kjd,j->kd", rbf.gradient_basis(pts), alpha), axis=1)
+    assert np.abs(rbf.gradient_norm(alpha, pts) - direct).max() < 1e-11 * direct.max()
+    assert np.abs(rbf.gradient_norm(alpha, pts, chunk=1000) - direct).max() < 1e-11 * direct.max()
+    slope = np.linalg.norm(np.einsum("kjd,j->kd", rbf.gradient_basis(rbf.knots), alpha), axis=1)
+    assert np.abs(rbf.knot_slope(alpha) - slope).max() < 1e-12 * slope.max()
+    for r in (2, 4):
+        cached = rbf.front(alpha, r)
+        fx, fy, basis = rbf._fine_grid(r)
+        assert basis is not None
+        rbf._fine[r] = (fx, fy, None)  # the path of large grids: active nodes only
+        direct_front = rbf.front(alpha, r)
+        rbf._fine[r] = (fx, fy, basis)
+        assert len(cached) > 20 and abs(len(cached) - len(direct_front)) <= 4
+        assert distance.contour_distance(cached, direct_front) < 1e-12 * H
