@@ -1,19 +1,24 @@
 """Benchmark: a bounded level set.  The HJ optimization of the default main job
 (``planar_dea_optimize.toml``, 20 x 20, knots on the vertices) run for a fixed number of
-iterations with the stopping test off, with and without the periodic re-fit of the RBF
-coefficients to the signed distance to the zero contour (``levelset.reinitialize_every``,
+iterations with the stopping test off, without a bound, with the rescale of the RBF
+coefficients (``levelset.rescale_band``: phi -> c phi, the front kept) and with the
+re-fit to the signed distance to the zero contour (``levelset.reinitialize_every``,
 ``levelset.reinitialize_band``).  Printed side by side: the objective history, max |alpha|
 and |grad phi| over the zero contour (mean, max), the front's displacement by each re-fit
 (in knot spacings) and the run time; plotted to ``docs/levelset_bound.png``.  Then the
-default job itself (its own stopping test) with each variant: objective, iterations,
-electrode fraction.
+default job itself (its own stopping test) with each variant: stop reason, iterations,
+objective, electrode fraction, the bounds' counts and the sharp re-analysis of the final
+design (``design.sharp.sharp_reanalysis``, what ``dea-fenicsx export --sharp`` runs).
 
     python demos/bench_levelset.py [--iterations 300] [--quick]
-        [--variants "none band=0.5:2 band=4:16/slope=8"]
-        [--figure docs/levelset_bound.png] [--no-default-job]
+        [--variants "none cap=1e8 cap=8 band=4:16/slope=8"]
+        [--figure docs/levelset_bound.png] [--no-default-job | --default-job-only]
+        [--no-sharp]
 
-``--quick``: the 10 x 10 scene of the tests, 60 iterations.  Run with
-``OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1``.
+Variants: ``none`` (no bound), ``cap=b`` (the rescale ``levelset.rescale_band = [0, b]``;
+the default is ``cap=1e8``), ``rescale=a:b``, the re-fits ``every=N``, ``band=a:b``,
+``slope=s``, joined by ``/``.  ``--quick``: the 10 x 10 scene of the tests, 60
+iterations.  Run with ``OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1``.
 """
 
 from __future__ import annotations
@@ -31,18 +36,20 @@ import dolfinx_solver  # noqa: F401
 import numpy as np
 
 from dea_fenicsx.base import scene
-from dea_fenicsx.design import optimizer
+from dea_fenicsx.design import optimizer, sharp
 from dea_fenicsx.solve import problem
 
 HERE = Path(__file__).resolve().parent
 
 
 def variant(spec: str) -> tuple[str, dict]:
-    """A variant from a token: 'none', or '/'-separated 'every=N', 'band=a:b', 'slope=s'
-    (e.g. 'band=0.5:2', 'every=10/slope=4')."""
-    ls = {"reinitialize_every": 0, "reinitialize_band": [0.0, 0.0], "reinitialize_slope": 1.0}
+    """A variant from a token: 'none' (no bound at all), or '/'-separated 'every=N',
+    'band=a:b', 'slope=s' (the re-fit), 'cap=b' (the rescale to mean |grad phi| <= b),
+    'rescale=a:b' (the rescale into [a, b]) (e.g. 'band=0.5:2', 'every=10/slope=4', 'cap=8')."""
+    ls = {"reinitialize_every": 0, "reinitialize_band": [0.0, 0.0], "reinitialize_slope": 1.0,
+          "rescale_band": [0.0, 0.0]}
     if spec == "none":
-        return "no re-fit", ls
+        return "none", ls
     for item in spec.split("/"):
         key, value = item.split("=")
         if key == "every":
@@ -51,8 +58,13 @@ def variant(spec: str) -> tuple[str, dict]:
             ls["reinitialize_band"] = [float(v) for v in value.split(":")]
         elif key == "slope":
             ls["reinitialize_slope"] = float(value)
+        elif key == "cap":
+            ls["rescale_band"] = [0.0, float(value)]
+        elif key == "rescale":
+            ls["rescale_band"] = [float(v) for v in value.split(":")]
         else:
-            raise SystemExit(f"unknown variant item '{item}' (every=N, band=a:b, slope=s)")
+            raise SystemExit(f"unknown variant item '{item}' "
+                             "(every=N, band=a:b, slope=s, cap=b, rescale=a:b)")
     return spec, ls
 
 
@@ -81,14 +93,18 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--iterations", type=int, default=None)
     ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--variants", default="none band=0.5:2 band=4:16/slope=8",
-                    help="space-separated variants: none, every=N, band=a:b, slope=s "
-                         "joined by '/'")
+    ap.add_argument("--variants", default="none cap=1e8 cap=8 band=4:16/slope=8",
+                    help="space-separated variants: none, cap=b, rescale=a:b, every=N, band=a:b, "
+                         "slope=s (joined by '/')")
     ap.add_argument("--figure", default=str(HERE.parent / "docs" / "levelset_bound.png"))
     ap.add_argument("--json", default=None, help="also write the histories here")
     ap.add_argument("--from-json", default=None,
                     help="only print and plot the histories of an earlier --json run")
     ap.add_argument("--no-default-job", action="store_true")
+    ap.add_argument("--no-sharp", action="store_true",
+                    help="without the sharp re-analysis of the default job's designs")
+    ap.add_argument("--default-job-only", action="store_true",
+                    help="only the default job with its own stopping test (the second table)")
     ap.add_argument("--designs", default=None,
                     help="also draw the final electrode of each variant to this PNG")
     args = ap.parse_args()
@@ -103,7 +119,7 @@ def main():
             runs[name] = (SimpleNamespace(**h), t, spacing)
         its = len(next(iter(runs.values()))[0].objective)
         variants = []
-    for name, ls in variants:
+    for name, ls in [] if args.default_job_only else variants:
         # stopping test off: a window longer than the run
         o, _, t = run(raw, ls, {"max_iterations": its, "tolerance": 1e-12, "window": its + 1})
         runs[name] = (o.history, t, o.rbf.spacing)
@@ -111,46 +127,58 @@ def main():
                          o.setup.model.heaviside_width)
         print(f"{name}: {its} iterations in {t:.1f} s", flush=True)
 
-    print(f"\n{its} iterations, stopping test off ({'10x10' if args.quick else '20x20'}; "
-          "shift: the largest over the re-fits of the front's max and mean displacement):")
-    print("| variant | final J [m] | best J [m] | max |alpha| | max mean |grad phi| | "
-          "max max |grad phi| | final mean |grad phi| | re-fits | shift / h: max, mean | "
-          "time [s] |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
-    for name, (h, t, sp) in runs.items():
-        shifts = np.array(h.reinitialize_shift)
-        n_fit = int((shifts > 0).sum())
-        means = np.array(h.reinitialize_shift_mean)[shifts > 0]
-        mean = means.max() / sp if len(means) else 0.0
-        print(f"| {name} | {h.objective[-1]:.6e} | {max(h.objective):.6e} | "
-              f"{max(h.alpha_max):.3g} | {np.nanmax(h.front_gradient_mean):.3g} | "
-              f"{np.nanmax(h.front_gradient_max):.3g} | {h.front_gradient_mean[-1]:.3g} | "
-              f"{n_fit} | {shifts.max() / sp:.3f}, {mean:.3f} | {t:.1f} |")
-    names = list(runs)
-    print("\nobjective history side by side [m]:")
-    print("| iteration | " + " | ".join(names) + " |")
-    print("|---" * (len(names) + 1) + "|")
-    for i in sorted(set(list(range(0, its, max(1, its // 15))) + [its - 1])):
-        print(f"| {i} | " + " | ".join(f"{runs[n][0].objective[i]:.6e}" for n in names) + " |")
+    if runs:
+        print(f"\n{its} iterations, stopping test off ({'10x10' if args.quick else '20x20'}; "
+              "shift: the largest over the re-fits of the front's max and mean displacement):")
+        print("| variant | final J [m] | best J [m] | max |alpha| | max mean |grad phi| | "
+              "max max |grad phi| | final mean |grad phi| | re-fits | shift / h: max, mean | "
+              "time [s] |")
+        print("|---|---|---|---|---|---|---|---|---|---|")
+        for name, (h, t, sp) in runs.items():
+            shifts = np.array(h.reinitialize_shift)
+            n_fit = int((shifts > 0).sum())
+            means = np.array(h.reinitialize_shift_mean)[shifts > 0]
+            mean = means.max() / sp if len(means) else 0.0
+            print(f"| {name} | {h.objective[-1]:.6e} | {max(h.objective):.6e} | "
+                  f"{max(h.alpha_max):.3g} | {np.nanmax(h.front_gradient_mean):.3g} | "
+                  f"{np.nanmax(h.front_gradient_max):.3g} | {h.front_gradient_mean[-1]:.3g} | "
+                  f"{n_fit} | {shifts.max() / sp:.3f}, {mean:.3f} | {t:.1f} |")
+        names = list(runs)
+        print("\nobjective history side by side [m]:")
+        print("| iteration | " + " | ".join(names) + " |")
+        print("|---" * (len(names) + 1) + "|")
+        for i in sorted(set(list(range(0, its, max(1, its // 15))) + [its - 1])):
+            print(f"| {i} | " + " | ".join(f"{runs[n][0].objective[i]:.6e}" for n in names) + " |")
 
-    if args.json and variants:
-        Path(args.json).write_text(json.dumps({n: {**h.__dict__, "time": t}
-                                               for n, (h, t, _) in runs.items()}))
-    _plot(runs, Path(args.figure), its)
-    if args.designs and designs:
-        _plot_designs(runs, designs, Path(args.designs), its)
+        if args.json and variants:
+            Path(args.json).write_text(json.dumps({n: {**h.__dict__, "time": t}
+                                                   for n, (h, t, _) in runs.items()}))
+        _plot(runs, Path(args.figure), its)
+        if args.designs and designs:
+            _plot_designs(runs, designs, Path(args.designs), its)
 
     if not args.no_default_job and variants:
-        print("\nthe default job (its own stopping test):")
+        print("\nthe default job (its own stopping test; sharp: the sharp re-analysis of the "
+              "final design, design.sharp_reanalysis, as `dea-fenicsx export --sharp`):")
         print("| variant | stop | iterations | final J [m] | fraction | max |alpha| | "
-              "max mean |grad phi| | time [s] |")
-        print("|---|---|---|---|---|---|---|---|")
+              "max mean |grad phi| | max max |grad phi| | rescales | re-fits | sharp J [m] | "
+              "time [s] |")
+        print("|---|---|---|---|---|---|---|---|---|---|---|---|")
         for name, ls in variants:
             o, reason, t = run(raw, ls, {})
             h = o.history
+            sharp_j = float("nan")
+            if not args.no_sharp:
+                design = {"knots": o.rbf.knots, "alpha": o.alpha_evaluated,
+                          "shape_parameter": o.rbf.c}
+                sharp_j = sharp.sharp_reanalysis(o.setup.plan, design).objective
             print(f"| {name} | {reason} | {len(h.objective)} | {h.objective[-1]:.6e} | "
                   f"{h.volume_fraction[-1]:.4f} | {max(h.alpha_max):.3g} | "
-                  f"{np.nanmax(h.front_gradient_mean):.3g} | {t:.1f} |", flush=True)
+                  f"{np.nanmax(h.front_gradient_mean):.3g} | "
+                  f"{np.nanmax(h.front_gradient_max):.3g} | "
+                  f"{sum(c != 1.0 for c in h.rescale_factor)} | "
+                  f"{sum(x > 0 for x in h.reinitialize_shift)} | {sharp_j:.6e} | {t:.1f} |",
+                  flush=True)
 
 
 def _plot(runs, path: Path, its: int) -> None:
