@@ -1,25 +1,36 @@
 """Benchmark: cost of the static analysis of the planar DEA against its size, 1 and 2 MPI ranks.
 
-For each mesh (n x n ANCF elements, 12 (n+1)^2 unknowns) and each number of ranks, one
-static analysis of ``demos/scenes/planar_dea.toml`` (prestretch + voltage ramp) is run in
-a fresh process (``mpiexec -n r`` for r > 1; the forms are compiled once beforehand, so
-no JIT is timed) and records
+For each mesh (n x n ANCF elements, 12 (n+1)^2 unknowns), each configuration of the linear
+solver and each number of ranks, one static analysis of ``demos/scenes/planar_dea.toml``
+(prestretch + voltage ramp, the scene's solver: ``solver.newton = 'reuse'``, the in-plane
+subspace) is run in a fresh process (``mpiexec -n r`` for r > 1; the forms are compiled
+once beforehand, so no JIT is timed) and records
 
-* the wall time of the solve and its split (summed over the Newton iterations): residual
-  assembly, tangent assembly K_b, the transfer T^T K_b T, the MUMPS factorization + solve,
-  and the acceptance check (min det F and the tangent assembled and factorized at each
-  converged state), per rank;
-* the Newton iterations, the peak resident memory (VmHWM of /proc/self/status) per rank;
-* the probe displacements (O, A, B).
+* the wall and CPU time of the solve and its split (summed over the analysis): residual
+  assembly, the matrix-free tangent actions of the Krylov solves, the rest of the Newton
+  linear solves (back-solves, GMRES, with 'full' the factorizations), and the acceptance
+  check (min det F, the tangent assembled and factorized at each converged state, the
+  out-of-plane block's inertia, the polishing back-solve), per rank;
+* the Newton corrections, the MUMPS factorizations (of the system, and of the
+  out-of-plane block on the subspace), the Krylov iterations (``problem.linear_record``),
+  the MUMPS flops and factor entries of the last factorization (deterministic, unlike
+  times on a shared machine), the peak resident memory (VmHWM) per rank;
+* the probe displacements (O, A, B) and u_X(O).
 
-It prints a table, the cost exponent between consecutive sizes
-(log(t2/t1) / log(N2/N1)), for 2 ranks the speedup, the largest relative difference of the
-probe displacements to the 1-rank run and the time per phase per rank (where the serial
-fraction is), the load average of the machine at each run, and writes
-``bench_scaling.md``, ``bench_scaling.json`` and ``bench_scaling.png``.
+Configurations (``--configs``, side by side at each size): ``exact`` (the scene's default:
+full-rank MUMPS), ``blr:TOL`` (``solver.blr_tolerance = TOL``: the kept factorization in
+block low-rank), ``full`` (``solver.newton = 'full'``: a factorization per Newton
+iteration).  It prints a table, the cost exponent between consecutive sizes
+(log(t2/t1) / log(N2/N1)) and the least-squares exponent of the CPU time over the sizes
+from 80x80 up, against the first configuration on 1 rank the CPU-time ratio and the
+largest relative difference of the probe displacements, for 2 ranks the wall and CPU
+speedups and the time per phase per rank (where the serial fraction is), the load average
+of the machine at each run, and writes ``bench_scaling.md``, ``bench_scaling.json`` and
+``bench_scaling.png``.
 
     python demos/bench_scaling.py [--max 160] [--sizes 20,40,80] [--ranks 1,2]
-                                  [--voltage-steps 10] [--repeat 1] [--out out_bench_scaling]
+                                  [--configs exact,blr:1e-8] [--voltage-steps 10]
+                                  [--repeat 1] [--out out_bench_scaling]
 
 ``--voltage-steps`` overrides ``voltage.steps`` of the scene (fewer steps: fewer Newton
 iterations, the same per-iteration cost) so that the largest meshes fit in the time.
@@ -40,7 +51,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 SCENE = HERE / "scenes" / "planar_dea.toml"
-PHASES = ("residual", "tangent", "transfer", "linear_solve", "stability")
+PHASES = ("residual", "action", "linear_solve", "stability")
 
 
 def _vm_hwm() -> float:
@@ -56,16 +67,24 @@ def _vm_hwm() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
-def scene_raw(n: int, voltage_steps: int | None) -> dict:
+def scene_raw(n: int, voltage_steps: int | None, config: str = "exact") -> dict:
+    """The scene at n x n with the solver configuration ``config`` (see the module doc)."""
     raw = tomllib.loads(SCENE.read_text())
     raw["output"] = {"figures": [], "fields": False}
     raw["geometry"]["divisions"] = [n, n]
     if voltage_steps:
         raw["voltage"]["steps"] = voltage_steps
+    solver = raw.setdefault("solver", {})
+    if config == "full":
+        solver["newton"] = "full"
+    elif config.startswith("blr:"):
+        solver["blr_tolerance"] = float(config[4:])
+    elif config != "exact":
+        raise SystemExit(f"unknown configuration '{config}' (exact, full, blr:TOL)")
     return raw
 
 
-def worker(n: int, voltage_steps: int | None, out: Path) -> None:
+def worker(n: int, voltage_steps: int | None, out: Path, config: str = "exact") -> None:
     """One static analysis (run under mpiexec or alone); rank 0 writes the record."""
     import dolfinx_solver  # noqa: F401
 
@@ -75,7 +94,7 @@ def worker(n: int, voltage_steps: int | None, out: Path) -> None:
     from dea_fenicsx.solve import problem
 
     comm = MPI.COMM_WORLD
-    raw = scene_raw(n, voltage_steps)
+    raw = scene_raw(n, voltage_steps, config)
     comm.Barrier()
     t0 = time.perf_counter()
     setup = problem.build(scene.validate(copy.deepcopy(raw)))
@@ -84,25 +103,22 @@ def worker(n: int, voltage_steps: int | None, out: Path) -> None:
     res = problem.solve(setup)
     c2 = time.process_time()
     t2 = time.perf_counter()
-    memory = _vm_hwm()  # the peak of the analysis (before the extra factorization below)
-    # one more factorization of the final tangent, for its MUMPS statistics (deterministic,
-    # unlike times on a shared machine): flops RINFOG(3), factor entries INFOG(29)
-    check = problem.static_solver(setup)
-    t3 = time.perf_counter()
-    check.converged_inertia()
-    t_fact = time.perf_counter() - t3
-    fm = check.snes.getKSP().getPC().getFactorMatrix()
-    mumps = {"flops": fm.getMumpsRinfog(3), "factor_entries": float(fm.getMumpsInfog(29)),
-             "factor_seconds": t_fact, "max_front": int(fm.getMumpsInfog(11))}
+    memory = _vm_hwm()  # the peak of the analysis
+    lin = dict(res.linear or {})
     t = res.timings
-    phases = {k: t[f"newton_{k}"] for k in PHASES}
+    action = t.get("newton_action", 0.0)
+    phases = {"residual": t["newton_residual"], "action": action,
+              "linear_solve": t["newton_linear_solve"] - action + t["newton_tangent"]
+              + t["newton_transfer"], "stability": t["newton_stability"]}
     phases["other"] = t["solve"] - sum(phases.values())
-    rec = {"n": n, "ranks": comm.size, "status": res.status,
+    rec = {"n": n, "ranks": comm.size, "config": config, "status": res.status,
            "unknowns": int(setup.space.Q.dofmap.index_map.size_global * 12),
            "newton": int(sum(r.newton_iterations for r in res.stage_results)),
            "steps": int(sum(len(r.steps) for r in res.stage_results)),
            "build": t1 - t0, "solve": t2 - t1, "cpu": c2 - c1, "phases": phases,
-           "memory": memory, "memory_with_check": _vm_hwm(), "mumps": mumps,
+           "memory": memory, "linear": lin,
+           "mumps": {"flops": lin.get("flops"), "factor_entries": lin.get("factor_entries"),
+                     "max_front": lin.get("max_front")},
            "probes": {k: v["displacement"] for k, v in res.probes.items()}}
     recs = comm.gather(rec, root=0)
     if comm.rank == 0:
@@ -116,9 +132,11 @@ def worker(n: int, voltage_steps: int | None, out: Path) -> None:
         out.write_text(json.dumps(first))
 
 
-def run_case(n: int, ranks: int, voltage_steps: int | None, tmp: Path) -> dict:
-    out = tmp / f"rec_{n}_{ranks}.json"
-    cmd = [sys.executable, __file__, "--worker", str(n), "--json", str(out)]
+def run_case(n: int, ranks: int, voltage_steps: int | None, tmp: Path,
+             config: str = "exact") -> dict:
+    out = tmp / f"rec_{n}_{ranks}_{config.replace(':', '')}.json"
+    cmd = [sys.executable, __file__, "--worker", str(n), "--json", str(out),
+           "--configs", config]
     if voltage_steps:
         cmd += ["--voltage-steps", str(voltage_steps)]
     if ranks > 1:
@@ -154,39 +172,77 @@ def _f(x, fmt=".2f") -> str:
     return "-" if x is None else format(x, fmt)
 
 
-def table(recs: list[dict], serial: dict) -> list[str]:
-    lines = ["| mesh | ranks | unknowns | Newton its | solve [s] | exp. | CPU [s] | exp. CPU "
-             "| residual | tangent | T^T K T | factor+solve | acceptance | other "
-             "| flops / factorization | exp. flops | factor entries | peak memory / rank [MiB] "
-             "| speedup | probe rel. diff | load |",
-             "|" + "---|" * 21]
-    by_ranks: dict[int, list] = {}
+def fit_exponent(recs: list[dict], smallest: int = 80,
+                 get=lambda r: r["cpu"]) -> float | None:
+    """Least-squares slope of log(get) against log(unknowns) over the records with
+    n >= ``smallest`` (None with fewer than two)."""
+    pts = [(math.log(r["unknowns"]), math.log(get(r))) for r in recs
+           if r["n"] >= smallest and get(r)]
+    if len(pts) < 2:
+        return None
+    mx = sum(x for x, _ in pts) / len(pts)
+    my = sum(y for _, y in pts) / len(pts)
+    sxx = sum((x - mx) ** 2 for x, _ in pts)
+    return sum((x - mx) * (y - my) for x, y in pts) / sxx if sxx > 0 else None
+
+
+def ux(r: dict) -> float:
+    """u_X(O) [m] of a record."""
+    return r["probes"]["O"][0]
+
+
+def table(recs: list[dict], base: dict) -> list[str]:
+    """The rows; ``base[n]``: the record the others are compared with (1 rank, the first
+    configuration)."""
+    lines = ["| mesh | ranks | configuration | unknowns | Newton its | factorizations "
+             "(+ block) | Krylov its | solve [s] | CPU [s] | exp. CPU | residual | actions "
+             "| factor+solve | acceptance | other | flops / factorization | factor entries "
+             "| peak memory / rank [MiB] | u_X(O) [mm] | CPU ratio | wall ratio "
+             "| probe rel. diff | load |",
+             "|" + "---|" * 23]
+    groups: dict[tuple, list] = {}
     for r in recs:
-        by_ranks.setdefault(r["ranks"], []).append(r)
+        groups.setdefault((r["ranks"], r.get("config", "exact")), []).append(r)
     expo = {}
-    for rs in by_ranks.values():
+    for rs in groups.values():
         rs.sort(key=lambda r: r["unknowns"])
-        for r, e, c, f in zip(rs, exponents(rs), exponents(rs, lambda r: r["cpu"]),
-                              exponents(rs, lambda r: r["mumps"]["flops"]), strict=True):
-            expo[(r["n"], r["ranks"])] = (e, c, f)
+        for r, c in zip(rs, exponents(rs, lambda r: r["cpu"]), strict=True):
+            expo[(r["n"], r["ranks"], r.get("config", "exact"))] = c
     for r in sorted(recs, key=lambda r: (r["unknowns"], r["ranks"])):
         p = r["phases"]
-        s = serial.get(r["n"])
-        speed = f"{s['solve'] / r['solve']:.2f}" if s and r["ranks"] > 1 else "-"
-        diff = f"{rel_diff(r['probes'], s['probes']):.1e}" if s and r["ranks"] > 1 else "-"
-        e, c, f = expo[(r["n"], r["ranks"])]
-        mem = "/".join(f"{m['memory']:.0f}" for m in r["per_rank"])
+        b = base.get(r["n"])
+        other = b is not None and b is not r
+        lin = r.get("linear", {})
         m = r.get("mumps", {})
-        cpu = r.get("cpu")  # largest over the ranks (MPI waits spin: an upper bound)
-        if s and r["ranks"] > 1 and cpu and s.get("cpu"):
-            speed += f" (CPU {s['cpu'] / cpu:.2f})"
+        mem = "/".join(f"{x['memory']:.0f}" for x in r["per_rank"])
+        fac = f"{lin.get('factorizations', '-')} (+ {lin.get('block_factorizations', 0)})"
         lines.append(
-            f"| {r['n']}x{r['n']} | {r['ranks']} | {r['unknowns']} | {r['newton']} | "
-            f"{r['solve']:.1f} | {_f(e)} | {_f(cpu, '.1f')} | "
-            f"{_f(c)} | "
-            + " | ".join(f"{p[k]:.1f}" for k in (*PHASES, "other"))
-            + f" | {_f(m.get('flops'), '.3g')} | {_f(f)} | {_f(m.get('factor_entries'), '.3g')}"
-            + f" | {mem} | {speed} | {diff} | {r['load_before']:.1f} |")
+            f"| {r['n']}x{r['n']} | {r['ranks']} | {r.get('config', 'exact')} | "
+            f"{r['unknowns']} | {r['newton']} | {fac} | {lin.get('krylov_iterations', '-')} | "
+            f"{r['solve']:.1f} | {r['cpu']:.1f} | "
+            f"{_f(expo[(r['n'], r['ranks'], r.get('config', 'exact'))])} | "
+            + " | ".join(f"{p.get(k, 0.0):.1f}" for k in (*PHASES, "other"))
+            + f" | {_f(m.get('flops'), '.3g')} | {_f(m.get('factor_entries'), '.3g')}"
+            + f" | {mem} | {1e3 * ux(r):.8f}"
+            + f" | {_f(b['cpu'] / r['cpu'] if other else None)}"
+            + f" | {_f(b['solve'] / r['solve'] if other else None)}"
+            + f" | {_f(rel_diff(r['probes'], b['probes']) if other else None, '.1e')}"
+            + f" | {r['load_before']:.1f} |")
+    return lines
+
+
+def exponent_lines(recs: list[dict]) -> list[str]:
+    """The least-squares CPU-time exponent per (ranks, configuration), sizes >= 80x80."""
+    groups: dict[tuple, list] = {}
+    for r in recs:
+        groups.setdefault((r["ranks"], r.get("config", "exact")), []).append(r)
+    lines = []
+    for (ranks, config), rs in sorted(groups.items()):
+        e = fit_exponent(rs)
+        sizes = sorted(r["n"] for r in rs if r["n"] >= 80)
+        if e is not None:
+            lines.append(f"* {ranks} rank(s), {config}: CPU time ~ N^{e:.2f} (least squares "
+                         f"over {', '.join(f'{n}x{n}' for n in sizes)})")
     return lines
 
 
@@ -196,7 +252,8 @@ def per_rank_lines(recs: list[dict]) -> list[str]:
     for r in recs:
         if r["ranks"] == 1:
             continue
-        lines += ["", f"{r['n']}x{r['n']}, {r['ranks']} ranks, seconds per phase on each rank:", "",
+        lines += ["", f"{r['n']}x{r['n']}, {r.get('config', 'exact')}, {r['ranks']} ranks, "
+                  "seconds per phase on each rank:", "",
                   "| rank | " + " | ".join(PHASES) + " | other | solve |",
                   "|---|" + "---|" * (len(PHASES) + 2)]
         for i, pr in enumerate(r["per_rank"]):
@@ -211,21 +268,20 @@ def plot(path: Path, recs: list[dict]) -> None:
     import matplotlib.pyplot as plt
 
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 4))
-    for ranks in sorted({r["ranks"] for r in recs}):
-        rs = sorted((r for r in recs if r["ranks"] == ranks), key=lambda r: r["unknowns"])
+    keys = sorted({(r["ranks"], r.get("config", "exact")) for r in recs})
+    for ranks, config in keys:
+        rs = sorted((r for r in recs if r["ranks"] == ranks and r.get("config", "exact")
+                     == config), key=lambda r: r["unknowns"])
         n = [r["unknowns"] for r in rs]
-        ax1.loglog(n, [r["solve"] for r in rs], "o-", label=f"{ranks} rank(s): solve")
-        if ranks == 1:
-            for k in ("tangent", "linear_solve", "stability"):
-                ax1.loglog(n, [r["phases"][k] for r in rs], "--", label=f"1 rank: {k}")
-        ax2.loglog(n, [r["memory_total"] for r in rs], "o-", label=f"{ranks} rank(s)")
+        ax1.loglog(n, [r["cpu"] for r in rs], "o-", label=f"{ranks} rank(s), {config}: CPU")
+        ax2.loglog(n, [r["memory_total"] for r in rs], "o-", label=f"{ranks} rank(s), {config}")
     if recs:
         n0 = min(r["unknowns"] for r in recs)
-        t0 = min(r["solve"] for r in recs if r["unknowns"] == n0)
+        t0 = min(r["cpu"] for r in recs if r["unknowns"] == n0)
         xs = [n0, max(r["unknowns"] for r in recs)]
         ax1.loglog(xs, [t0 * (x / n0) ** 1.3 for x in xs], "k:", label="N^1.3")
     ax1.set_xlabel("unknowns")
-    ax1.set_ylabel("time [s]")
+    ax1.set_ylabel("CPU time of the analysis [s]")
     ax1.legend(fontsize=7)
     ax1.set_title("static analysis, planar DEA")
     ax2.set_xlabel("unknowns")
@@ -242,61 +298,69 @@ def main() -> None:
     ap.add_argument("--sizes", default="", help="comma-separated n (default 20,40,80,120,160 "
                     "up to --max)")
     ap.add_argument("--ranks", default="1,2", help="comma-separated numbers of MPI ranks")
+    ap.add_argument("--configs", default="exact", help="comma-separated solver configurations: "
+                    "exact (the default solver), blr:TOL (solver.blr_tolerance = TOL), full "
+                    "(solver.newton = 'full'); the first is the reference of the ratios")
     ap.add_argument("--voltage-steps", type=int, default=None,
                     help="override voltage.steps of the scene (default: the scene's 10)")
     ap.add_argument("--repeat", type=int, default=1, help="runs per case (the fastest is kept)")
     ap.add_argument("--out", default="out_bench_scaling")
     ap.add_argument("--from-json", default="", help="comma-separated bench_scaling.json files "
-                    "to tabulate (per case the fastest run that has the MUMPS "
-                    "statistics) instead of running")
+                    "to tabulate (per case the run of least CPU time) instead of running")
     ap.add_argument("--worker", type=int, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--json", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
+    configs = [c for c in args.configs.split(",") if c]
     if args.worker is not None:
-        worker(args.worker, args.voltage_steps, Path(args.json))
+        worker(args.worker, args.voltage_steps, Path(args.json), configs[0])
         return
+    for c in configs:
+        scene_raw(4, None, c)  # an unknown configuration stops here
     sizes = ([int(s) for s in args.sizes.split(",")] if args.sizes
              else [n for n in (20, 40, 80, 120, 160) if n <= args.max])
     ranks = [int(r) for r in args.ranks.split(",")]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    recs, serial = [], {}
+    recs = []
     if args.from_json:
         best: dict = {}
         for path in args.from_json.split(","):
             for rec in json.loads(Path(path).read_text()):
-                key = (rec["n"], rec["ranks"])
-                rank = ("mumps" not in rec, rec["solve"])  # records with flops first
-                if key not in best or rank < ("mumps" not in best[key], best[key]["solve"]):
+                key = (rec["n"], rec["ranks"], rec.get("config", "exact"))
+                if key not in best or rec["cpu"] < best[key]["cpu"]:
                     best[key] = rec
         recs = list(best.values())
-        serial = {r["n"]: r for r in recs if r["ranks"] == 1}
         sizes = []
     else:
         run_case(4, 1, args.voltage_steps, out)  # compiles the forms (cached on disk)
     for n in sizes:
-        for r in ranks:
-            best = None
-            for _ in range(args.repeat):
-                rec = run_case(n, r, args.voltage_steps, out)
-                if best is None or rec["solve"] < best["solve"]:
-                    best = rec
-            recs.append(best)
-            if r == 1:
-                serial[n] = best
-            print(f"{n}x{n} ranks {r}: {best['unknowns']} unknowns, {best['newton']} Newton its, "
-                  f"solve {best['solve']:.2f} s, peak {best['memory_total']:.0f} MiB, "
-                  f"load {best['load_before']:.1f}, {best['status']}", flush=True)
+        for c in configs:
+            for r in ranks:
+                best = None
+                for _ in range(args.repeat):
+                    rec = run_case(n, r, args.voltage_steps, out, c)
+                    if best is None or rec["cpu"] < best["cpu"]:
+                        best = rec
+                recs.append(best)
+                print(f"{n}x{n} {c} ranks {r}: {best['unknowns']} unknowns, {best['newton']} "
+                      f"Newton its, solve {best['solve']:.2f} s, CPU {best['cpu']:.2f} s, peak "
+                      f"{best['memory_total']:.0f} MiB, u_X(O) = {1e3 * ux(best):.10f} mm, "
+                      f"load {best['load_before']:.1f}, {best['status']}", flush=True)
+    first = configs[0] if not args.from_json else "exact"
+    base = {r["n"]: r for r in recs if r["ranks"] == 1 and r.get("config", "exact") == first}
     lines = ["# Static analysis against size (planar DEA, ANCF)", "",
              f"voltage steps: {args.voltage_steps or 'scene (10)'}; times in seconds, summed "
-             "over the whole analysis (slowest rank for 'solve'); peak memory per rank; "
-             "exponent = log(t2/t1)/log(N2/N1) against the previous size on the same ranks; "
-             "CPU = process time (on r ranks the largest; MPI waits spin, so it bounds "
-             "the compute from above); speedup = wall(1 rank) / wall(r ranks), in brackets "
-             "the same with CPU times (what an idle machine would give at most); "
-             "probe rel. diff = max |u_r - u_1| / max |u_1| over the probes O, A, B; "
-             "load = 1-min load average before the run.", ""]
-    lines += table(recs, serial)
+             "over the whole analysis (slowest rank for 'solve' and 'CPU'); factorizations: "
+             "MUMPS LDL^T of the system (+ of the out-of-plane block on the in-plane "
+             "subspace); Krylov its = matrix-free tangent actions; peak memory per rank "
+             "(VmHWM); exp. CPU = log(c2/c1)/log(N2/N1) against the previous size, same "
+             "ranks and configuration; CPU = process time (on r ranks the largest; MPI "
+             "waits spin, so it bounds the compute from above); CPU ratio and wall ratio "
+             f"= the 1-rank '{first}' run's time over this one's (the speedup); "
+             "probe rel. diff = max |u - u_ref| / max |u_ref| over the probes O, A, B "
+             "against that run; load = 1-min load average before the run.", ""]
+    lines += table(recs, base)
+    lines += [""] + exponent_lines(recs)
     lines += per_rank_lines(recs)
     text = "\n".join(lines) + "\n"
     print(text)

@@ -388,6 +388,15 @@ SECTIONS: dict[str, list[Key]] = {
             "steps, designs, ESL cases, time steps; the mechanism always uses 'full'); "
             "'full' = a factorization per Newton iteration (PETSc SNES).",
             choices=("reuse", "full")),
+        Key("blr_tolerance", _num, 0.0, "-",
+            "MUMPS block low-rank (BLR) compression of the kept factorization "
+            "(solver.newton = 'reuse' only; the full Newton's SNES factorizations stay "
+            "exact): the dropping tolerance CNTL(7) with ICNTL(35) = 2; 0 = off (full "
+            "rank). The compressed factorization only preconditions GMRES on the exact "
+            "(matrix-free) tangent, so the converged state is that of the exact tangent to "
+            "the Newton tolerance; the inertia of the acceptance test is that of the "
+            "compressed factor, the same as the exact one unless an eigenvalue lies within "
+            "about tolerance x ||K|| of zero.", check=_nonneg),
     ],
     "optimization": [
         Key("objective", (str,), "probe_displacement", "-",

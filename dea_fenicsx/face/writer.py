@@ -104,6 +104,8 @@ def result_record(outcome, extra: dict | None = None) -> dict:
         last_converged_voltage=setup.model.voltage.value,
         timings={**setup.timings, **outcome.timings},
         extras={**({"mechanism": outcome.mechanism} if outcome.mechanism else {}),
+                **({"linear_solver": outcome.linear} if getattr(outcome, "linear", None)
+                   else {}),
                 **(extra or {})})
 
 

@@ -63,6 +63,9 @@ class NewtonOptions:
     linesearch: str = "basic"
     monitor: Callable[[int, float], None] | None = None
     reuse: bool = False  # Newton-Krylov with a kept factorization (reuse.FactorReuse)
+    # MUMPS controls of the kept factorization (linsolve.LinearSolverSettings, e.g. BLR:
+    # scene key solver.blr_tolerance); None: the process-wide linsolve.settings
+    linear: linsolve.LinearSolverSettings | None = None
 
 
 class NewtonSolver:
@@ -102,6 +105,10 @@ class NewtonSolver:
         self.extra_force = None  # a constant force vector on Q [N] (e.g. an ESL), or None
         self.reuse = None  # a kept factorization (enable_reuse), or None
         self.iterations = 0
+        # exact inertias by the SNES's factorization (converged_inertia without reuse), and
+        # factorizations of the out-of-plane block on the in-plane subspace
+        self.inertia_checks = 0
+        self.block_factorizations = 0
         # wall-clock seconds: residual assembly, tangent assembly (K_b), T^T K_b T, and the
         # whole Newton solves (the rest of which is the MUMPS factorization and solve)
         # (and, apart from them, "stability": the acceptance test of run_stage -- min det F,
@@ -408,8 +415,10 @@ class NewtonSolver:
         ksp = self.snes.getKSP()
         ksp.setOperators(self.tangent(), self.K)
         ksp.setUp()
+        self.inertia_checks += 1
         if getattr(self.model.space, "frozen", None) is not None:  # + the out-of-plane block
             self._frozen_negatives = self.model.space.frozen_negative_eigenvalues(self.Kb)
+            self.block_factorizations += 1
         return self.negative_eigenvalues()
 
     def frozen_negatives(self) -> int:
@@ -419,6 +428,7 @@ class NewtonSolver:
         if getattr(self.model.space, "frozen", None) is None:
             return 0
         self._frozen_negatives = self.model.space.frozen_negative_eigenvalues(self.Kb)
+        self.block_factorizations += 1
         return self._frozen_negatives
 
     def stability_state(self):
@@ -569,9 +579,17 @@ def run_stage(solver: NewtonSolver, stage: Stage, probe: Callable[[], dict] | No
 
     steps = []
     # the inertia of the start state, at the start loads: every accepted step must keep it
+    # (the kept factorization's if it was made there: the acceptance test of the previous
+    # stage's last step, at the same loads)
     apply(0.0)
     solver._sync(solver.x)
-    inertia = _timed_check(solver, solver.converged_inertia)
+    inertia = solver.reuse.inertia_here() if solver.reusing and solver.reuse is not None \
+        else None
+    if inertia is None:
+        inertia = _timed_check(solver, solver.converged_inertia)
+    else:
+        log(f"[{stage.name}] start inertia {inertia} from the kept factorization (made at "
+            "this state and loads)")
     q_saved = solver.x.copy()
     dq = solver.x.copy()
     trial = {}

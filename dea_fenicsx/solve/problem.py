@@ -17,6 +17,7 @@ the prestretch (the frame configuration), or from the reference if there is none
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from collections.abc import Callable
@@ -38,7 +39,7 @@ from dea_fenicsx.base.scene import Scene, SceneError
 from dea_fenicsx.physics import forms, kinematics
 from dea_fenicsx.physics.forms import vertex_at
 from dea_fenicsx.physics.mesh import to_dolfinx
-from dea_fenicsx.solve import dynamics, mechanism, newton
+from dea_fenicsx.solve import dynamics, linsolve, mechanism, newton
 
 LOG = logging.getLogger(__name__)  # progress at INFO (the CLI shows it, rank 0)
 
@@ -243,9 +244,19 @@ def build(scene: Scene | Plan) -> Setup:
     sc = plan.solver
     opts = newton.NewtonOptions(rtol=sc.rtol, atol=plan.newton_atol,
                                  max_it=sc.max_iterations, linesearch=sc.linesearch,
-                                 reuse=sc.newton == "reuse")
+                                 reuse=sc.newton == "reuse",
+                                 linear=_linear_settings(sc))
     return Setup(scene if isinstance(scene, Scene) else None, pm, msh, space, model, bc_dofs,
                  stages, probes, lam_p, A_pre, opts, timings, joints, plan)
+
+
+def _linear_settings(sc) -> linsolve.LinearSolverSettings | None:
+    """The MUMPS settings of the scene's kept factorization: the process-wide
+    :data:`linsolve.settings` with ``solver.blr_tolerance`` if that is > 0, else None
+    (the process-wide settings themselves)."""
+    if sc.blr_tolerance <= 0:
+        return None
+    return dataclasses.replace(linsolve.settings, blr_tolerance=float(sc.blr_tolerance))
 
 
 def static_solver(setup: Setup, options=None):
@@ -282,6 +293,7 @@ class Outcome:
     timings: dict
     mechanism: dict | None = None  # rocker angle, joint residuals and forces of a mechanism
     stages: list | None = None  # the stages the results belong to (None: the scene's)
+    linear: dict | None = None  # what the linear solves cost (linear_record)
 
     @property
     def electrode_fraction(self) -> float:
@@ -297,8 +309,6 @@ def solve(setup: Setup, newton_log: Callable[[int, float], None] | None = None) 
     configuration, zero loads), so that the Dirichlet targets and the probe baselines are
     those of the scene, whatever an earlier solve (an optimization) left in the model.
     ``newton_log(iteration, |R|)`` monitors the Newton iterations."""
-    import dataclasses
-
     opts = dataclasses.replace(setup.newton_options, monitor=newton_log)
     t0 = time.perf_counter()
     setup.space.set_affine(np.eye(3))
@@ -342,15 +352,56 @@ def solve(setup: Setup, newton_log: Callable[[int, float], None] | None = None) 
     newton_timings = dict(solver.timings)
     newton_timings["linear_solve"] = newton_timings["newton"] - newton_timings["residual"] \
         - newton_timings["tangent"] - newton_timings["transfer"]
+    linear = linear_record(solver)
+    LOG.info(linear_summary(linear))
     outcome = Outcome(setup, status, message, results, probes, history,
                       setup.model.energies(), setup.model.electrode_area(),
                       {"solve": t_solve, **{f"newton_{k}": v for k, v in newton_timings.items()}},
-                      mechanism_record)
+                      mechanism_record, linear=linear)
     # free the SNES (its MUMPS factorizations and MPI communicators) now: its Python
     # callbacks hold the solver in a cycle the garbage collector cannot see, and a process
     # that solves a few hundred scenes (the test session) runs out of communicators
     solver.snes.destroy()
     return outcome
+
+
+def linear_record(solver) -> dict:
+    """What the linear solves of ``solver`` (a :class:`newton.NewtonSolver`) cost: the
+    Newton corrections, the MUMPS factorizations of the system (kept ones with
+    ``solver.newton = 'reuse'``; with 'full' one per Newton iteration plus one per exact
+    inertia) and of the out-of-plane block on the in-plane subspace, the Krylov iterations
+    (matrix-free tangent actions), the BLR tolerance (0: full rank) and, of the last kept
+    factorization, the MUMPS statistics: flops RINFOG(3) (full-rank count) and RINFOG(14)
+    (with BLR: those done), factor entries INFOG(29), largest front INFOG(11)."""
+    reuse = getattr(solver, "reuse", None)
+    cfg = getattr(solver.options, "linear", None) or linsolve.settings
+    rec = {"mode": "reuse" if reuse is not None else "full",
+           "newton_iterations": int(solver.iterations),
+           "factorizations": int(reuse.factorizations if reuse is not None else
+                                 solver.iterations + getattr(solver, "inertia_checks", 0)),
+           "block_factorizations": int(getattr(solver, "block_factorizations", 0)),
+           "krylov_iterations": int(reuse.krylov_iterations) if reuse is not None else 0,
+           "blr_tolerance": float(cfg.blr_tolerance) if reuse is not None else 0.0}
+    if reuse is not None and reuse.factorized:
+        F = reuse.ksp.getPC().getFactorMatrix()
+        rec.update(flops=float(F.getMumpsRinfog(3)), blr_flops=float(F.getMumpsRinfog(14)),
+                   factor_entries=float(F.getMumpsInfog(29)),
+                   max_front=int(F.getMumpsInfog(11)))
+    return rec
+
+
+def linear_summary(rec: dict) -> str:
+    """One log line of :func:`linear_record`."""
+    blr = (f"BLR cntl_7 = {rec['blr_tolerance']:g}" if rec["blr_tolerance"] > 0
+           else "full rank")
+    text = (f"linear solves: {rec['factorizations']} MUMPS LDL^T factorizations ({blr}, "
+            f"Newton '{rec['mode']}'), {rec['block_factorizations']} of the out-of-plane "
+            f"block, {rec['krylov_iterations']} Krylov iterations, "
+            f"{rec['newton_iterations']} Newton corrections")
+    if "flops" in rec:
+        text += (f"; last factorization {rec['flops']:.3g} flops, "
+                 f"{rec['factor_entries']:.3g} factor entries")
+    return text
 
 
 def _probe_records(setup: Setup, names, final: np.ndarray, base) -> dict[str, dict]:

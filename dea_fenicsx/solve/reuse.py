@@ -158,6 +158,7 @@ class FactorReuse:
         self.timings = {"factor": 0.0, "krylov": 0.0}
         self._mark, self._cycle = 0, []
         self._at = None  # (q, phi, voltage, load factor) of the factorization
+        self._polished = None
 
     # -- the factorization ---------------------------------------------------------------
     @property
@@ -178,7 +179,8 @@ class FactorReuse:
         K.copy(self.P, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
         self.ksp.setOperators(self.A, self.P)
         if self.factorizations == 0:  # the MUMPS controls of solve.linsolve (none by default)
-            linsolve.set_controls(self.ksp.getPC(), self.P.getComm().getSize())
+            linsolve.set_controls(self.ksp.getPC(), self.P.getComm().getSize(),
+                                  getattr(self.solver.options, "linear", None))
         self.ksp.setUp()
         pc = self.ksp.getPC()
         # MUMPS's count (Sylvester), plus the out-of-plane block's on the subspace
@@ -190,6 +192,7 @@ class FactorReuse:
         self._at = (self.solver.x.array.copy(),
                     None if model.phi is None else model.phi.x.array.copy(),
                     float(model.voltage.value), float(model.load_factor.value))
+        self._polished = None  # the state polish() moved to from _at (its q), if any
         self._need_factor = False
         self.fresh = True
         self.timings["factor"] += time.perf_counter() - t0
@@ -213,9 +216,32 @@ class FactorReuse:
             ok, _ = self._krylov(F, dx, 1e-8)
             if ok:
                 s.x.axpy(1.0, dx)
+                self._polished = s.x.array.copy()
         finally:
             dx.destroy()
             s._sync(s.x)
+
+    def inertia_here(self) -> int | None:
+        """The inertia of the kept factorization if it was made at the solver's current
+        state and loads (level set, voltage, load factor), or at the state that
+        :meth:`polish` corrected into the current one -- the factorization of an
+        acceptance test, whose count stands for the accepted (polished) state -- else None
+        (the same answer on every rank)."""
+        from mpi4py import MPI
+
+        same = False
+        if not self._need_factor and self._at is not None:
+            q, phi, voltage, factor = self._at
+            s, model = self.solver, self.solver.model
+            x = s.x.array
+            same = (voltage == float(model.voltage.value)
+                    and factor == float(model.load_factor.value)
+                    and (phi is None) == (model.phi is None)
+                    and (phi is None or np.array_equal(phi, model.phi.x.array))
+                    and (np.array_equal(q, x) or (self._polished is not None
+                                                  and np.array_equal(self._polished, x))))
+        comm = self.solver.K.getComm().tompi4py()
+        return self.inertia if comm.allreduce(bool(same), op=MPI.LAND) else None
 
     # -- linear solves -----------------------------------------------------------------------
     def _krylov(self, b, x, rtol: float) -> tuple[bool, int]:
