@@ -25,7 +25,15 @@ residual of a solve grows from 2e-10 to 7e-7 (cntl_7 = 1e-10) or 8e-5 (1e-8), so
 by default.  At 160x160 (311,052 unknowns, fronts up to 2,904) BLR pays more: the CPU time
 of two factorizations falls from 40 s to 23 s (cntl_7 = 1e-10, residual 1.5e-6) or 21 s
 (1e-8, residual 2e-4); on the whole 80x80 analysis cntl_7 = 1e-10 kept the Newton
-iterations, inertias and probes (1e-15) and saved 10 % of the factorization time.  A Krylov method
+iterations, inertias and probes (1e-15) and saved 10 % of the factorization time.
+
+With ``solver.newton = 'reuse'`` (the default) a factorization only preconditions GMRES on
+the exact, matrix-free tangent, so an approximate one leaves the converged state: the scene
+key ``solver.blr_tolerance`` (``LinearSolverSettings.blr_tolerance``, passed by
+``NewtonOptions.linear``) compresses the kept factorization alone, the SNES's stay exact.
+MUMPS compresses only the blocks of large fronts: below 40x40 it changes nothing, and the
+in-plane subspace's factorizations are cheap next to the rest of the analysis (see
+``docs/performance.md``, "Static analysis against size, and MPI").  A Krylov method
 preconditioned by a lagged factorization (``snes_lag_preconditioner``) is *not* offered:
 SNES then marks the preconditioner for reuse, so the refactorization of the acceptance test
 (``converged_inertia``) is skipped and its inertia would be stale (measured: a different
@@ -84,7 +92,7 @@ def mumps_options(n_unknowns: int | None = None, n_ranks: int = 1, ordering: str
     if blr_tolerance < 0:
         raise ValueError(f"BLR tolerance must be >= 0, got {blr_tolerance}")
     if blr_tolerance > 0:
-        opts["mat_mumps_icntl_35"] = 2  # BLR factorization, full-rank solve
+        opts["mat_mumps_icntl_35"] = 2  # BLR factorization (and solve)
         opts["mat_mumps_cntl_7"] = blr_tolerance
     if memory_relaxation is not None:
         opts["mat_mumps_icntl_14"] = int(memory_relaxation)
