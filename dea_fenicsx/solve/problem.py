@@ -371,8 +371,8 @@ def linear_record(solver) -> dict:
     ``solver.newton = 'reuse'``; with 'full' one per Newton iteration plus one per exact
     inertia) and of the out-of-plane block on the in-plane subspace, the Krylov iterations
     (matrix-free tangent actions), the BLR tolerance (0: full rank) and, of the last kept
-    factorization, the MUMPS statistics: flops RINFOG(3) (full-rank count) and RINFOG(14)
-    (with BLR: those done), factor entries INFOG(29), largest front INFOG(11)."""
+    factorization, the MUMPS statistics: flops RINFOG(3) (the full-rank count, also with
+    BLR), factor entries INFOG(29), largest front INFOG(11)."""
     reuse = getattr(solver, "reuse", None)
     cfg = getattr(solver.options, "linear", None) or linsolve.settings
     rec = {"mode": "reuse" if reuse is not None else "full",
@@ -384,8 +384,7 @@ def linear_record(solver) -> dict:
            "blr_tolerance": float(cfg.blr_tolerance) if reuse is not None else 0.0}
     if reuse is not None and reuse.factorized:
         F = reuse.ksp.getPC().getFactorMatrix()
-        rec.update(flops=float(F.getMumpsRinfog(3)), blr_flops=float(F.getMumpsRinfog(14)),
-                   factor_entries=float(F.getMumpsInfog(29)),
+        rec.update(flops=float(F.getMumpsRinfog(3)), factor_entries=float(F.getMumpsInfog(29)),
                    max_front=int(F.getMumpsInfog(11)))
     return rec
 
