@@ -56,7 +56,9 @@ def test_matrix_free_tangent_is_the_assembled_one(variant):
     setup = problem.build(scene.validate(raw))
     solver = newton.NewtonSolver(setup.model, setup.bc_dofs)
     rng = np.random.default_rng(1)
-    solver.x.array[:] += 1e-3 * rng.standard_normal(len(solver.x.array)) * 1e-2
+    # a planar state (the scene is on its in-plane subspace: the out-of-plane DOFs stay 0)
+    free = np.setdiff1d(np.arange(len(solver.x.array)), solver.bc_local)
+    solver.x.array[free] += 1e-3 * rng.standard_normal(len(free)) * 1e-2
     solver._sync(solver.x)
     setup.model.voltage.value = 3000.0
     K = solver.tangent()

@@ -411,7 +411,8 @@ class PlateStateMap(StateMap):
             return
         if self._dR_dphi is None:
             self._dphi = fem.Function(model.V_phi)
-            self._dR_dphi = fem.form(ufl.derivative(model._R_ufl, model.phi, self._dphi))
+            self._dR_dphi = fem.form(ufl.derivative(solver.residual_ufl, model.phi,
+                                                    self._dphi))
         self._dphi.x.array[:] = model.phi.x.array - phi_old
         vb = fp.assemble_vector(self._dR_dphi)
         vb.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)

@@ -96,6 +96,11 @@ class NewtonSolver:
         self.bc_global = np.asarray(glob, dtype=np.int32)
         self.bc_values = self.x.array_r[self.bc_local].copy()
 
+        # the residual (and matrix-free tangent) forms: on the in-plane subspace of the
+        # linear thickness strain those of the constant strain, equal there and cheaper
+        # (PlateModel.residual_forms); the tangent matrix stays the model's (its
+        # out-of-plane block gives the frozen DOFs' inertia)
+        self.residual_ufl, self.residual_form = model.residual_forms(space.subspace)
         self.Rb = fp.create_vector(space.W)
         self.Kb = fp.create_matrix(model.tangent_form)
         self.R = self.x.duplicate()
@@ -164,7 +169,7 @@ class NewtonSolver:
         self._sync(x)
         with self.Rb.localForm() as loc:
             loc.set(0.0)
-        fp.assemble_vector(self.Rb, self.model.residual_form)
+        fp.assemble_vector(self.Rb, self.residual_form)
         self.Rb.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         self.model.space.restrict_vector(self.Rb, F)
         self.timings["residual"] += time.perf_counter() - t0
@@ -197,7 +202,7 @@ class NewtonSolver:
 
             space = self.model.space
             self._dw = fem.Function(space.W)
-            self._action = fem.form(ufl.derivative(self.model._R_ufl, space.w, self._dw))
+            self._action = fem.form(ufl.derivative(self.residual_ufl, space.w, self._dw))
             self._v0 = self.x.duplicate()
         return self._action
 
@@ -206,7 +211,10 @@ class NewtonSolver:
         matrix-free (one vector assembly of the residual's directional derivative,
         :math:`T^T \\partial R_b/\\partial w[T v]`; rows and columns of the Dirichlet
         DOFs as in :meth:`tangent`: :math:`y_i = c\\,v_i` there).  ``constrained=False``:
-        the tangent before the Dirichlet rows and columns are set (all of ``v``, all rows)."""
+        the tangent before the Dirichlet rows and columns are set (all of ``v``, all rows;
+        on the in-plane subspace of the linear thickness strain the action is that of the
+        constant-strain residual, :meth:`PlateModel.residual_forms`, exact for in-plane
+        ``v`` at a planar state)."""
         import dolfinx.fem.petsc as fp
         from petsc4py import PETSc
 
