@@ -168,3 +168,24 @@ def test_full_newton_key_reproduces_the_old_loop():
     opt = optimizer.Optimizer(problem.build(scene.validate(coarse_opt("full"))))
     opt.run(max_iterations=2)
     assert opt.states.solver.reuse is None
+
+
+def test_goal_correction_same_objectives_fewer_krylov_iterations():
+    """The last correction of a state solve with an objective goal solved to what the goal
+    still needs (``ReuseOptions.goal_eta``) instead of landing 1e-4 below the residual
+    tolerance: the same designs' objectives to the state tolerance (1e-8 relative, the
+    dual-weighted estimate recorded below it) with fewer Krylov iterations."""
+    runs = {}
+    for goal_eta in (0.0, 0.1):
+        opt = optimizer.Optimizer(problem.build(scene.validate(coarse_opt("reuse"))))
+        reuse = opt.states.solver.reuse
+        reuse.options.goal_eta = goal_eta
+        opt.run(max_iterations=6)
+        runs[goal_eta] = (np.array(opt.history.objective), reuse.krylov_iterations,
+                          max(opt.history.state_error))
+    (J0, k0, _), (J1, k1, err1) = runs[0.0], runs[0.1]
+    scale = np.abs(J0).max()
+    assert len(J0) == len(J1) == 6
+    assert np.abs(J0 - J1).max() <= 1e-8 * scale, (J0, J1)
+    assert err1 <= 1e-8 * scale
+    assert k1 < k0, (k0, k1)

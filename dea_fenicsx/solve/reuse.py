@@ -21,6 +21,9 @@ Inner tolerances: Eisenstat-Walker's :math:`\\eta_k = 0.9(\\|R_k\\|/\\|R_{k-1}\\
 its rate up to the inner accuracy; the correction expected to reach the residual
 tolerance :math:`\\tau` is solved to :math:`10^{-4}\\tau/\\|R_k\\|` (:data:`LAND`,
 :func:`forcing`), so the state lands as far below the tolerance as a full Newton step.
+A solve with an objective goal (a dual-weighted residual bound, ``goal`` of
+:meth:`FactorReuse.solve`) stops at the goal instead, and its last correction is solved
+only to what the goal still needs (``ReuseOptions.goal_eta``).
 
 When to factorize anew (:meth:`FactorReuse.end_problem`): when the last problem's Krylov
 iterations exceed the running average cost per problem of the factorization's cycle,
@@ -84,7 +87,11 @@ class ReuseOptions:
     per solve; ``factor_cost``: a factorization with its tangent assembly in Krylov
     iterations (measured: 20 at 20x20 ANCF, 26 at 40x40, 2 cores);
     ``ritz_floor``: a Ritz value of :math:`K P^{-1}` with real part below this is an
-    inertia suspect.
+    inertia suspect; ``goal_eta``: with an objective goal (:meth:`FactorReuse.solve`), a
+    correction below the goal's residual bound whose state misses the goal is solved to
+    ``goal_eta`` times the missing factor :math:`\\text{tol}/|w^T R|` (0: to the landing
+    tolerance of :func:`forcing`, as before; measured on the default scene: 894 against
+    1,195 Krylov iterations of the state solves, the objective the same to 3e-11).
     """
 
     refactor_after: int = 30
@@ -95,6 +102,7 @@ class ReuseOptions:
     adjoint_rtol: float = 1e-8
     max_it: int = 12
     ritz_floor: float = 0.1
+    goal_eta: float = 0.1
 
 
 class _TangentAction:
@@ -351,12 +359,15 @@ class FactorReuse:
         t0 = time.perf_counter()
         its = 0
         try:
+            dwr = [np.inf]  # the last dual-weighted residual |w^T R| (with a goal)
+
             def done(norm):
                 if norm <= atol:
                     return True
                 if goal is None or norm > goal[2]:
                     return False
-                return abs(goal[0].dot(F)) <= goal[1]
+                dwr[0] = abs(goal[0].dot(F))
+                return dwr[0] <= goal[1]
 
             s._residual(None, s.x, F)
             norm = F.norm()
@@ -369,6 +380,14 @@ class FactorReuse:
                     # towards the loose residual bound of the objective's goal: just below
                     # it, where the goal is checked before a landing correction is spent
                     eta = forcing(eta, norm, goal[2], self.options, land=0.5)
+                elif goal is not None and self.options.goal_eta > 0:
+                    # below it, the goal not met: a correction that cuts the dual-weighted
+                    # residual by the factor still missing (times goal_eta), not one that
+                    # lands LAND times below atol; at most eta_first, and never tighter
+                    # than the landing correction
+                    eta = min(self.options.eta_first,
+                              max(self.options.goal_eta * goal[1] / dwr[0],
+                                  forcing(eta, norm, atol, self.options)))
                 else:
                     eta = forcing(eta, norm, atol, self.options)
                 F.scale(-1.0)
