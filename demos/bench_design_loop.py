@@ -10,7 +10,14 @@ The electrode optimization of the planar DEA, run in one go with
 * ``+ tolerance``: state solves stopped at the objective's accuracy (the dual-weighted
   residual, ``optimization.state_tolerance = 1e-8``: the default);
 * ``+ subspace``: the planar scene on its in-plane subspace (``plate.subspace``; with
-  the tolerance, this is the default, ``auto``);
+  the tolerance, ``auto``), still with the linear-strain residual and the goal-blind
+  last correction;
+* ``+ in-plane forms``: on the subspace, residuals and tangent actions from the
+  constant-strain energy (``PlateModel.residual_forms``, equal there to round-off);
+* ``+ goal correction``: the last correction of a state solve with an objective goal
+  solved to what the goal still needs (``ReuseOptions.goal_eta``);
+* ``+ early refactorization``: a factorization due after a design's adjoint made before
+  it (``ReuseOptions.early_refactor``; this is the default);
 * ``2 ranks``: the default on ``mpiexec -n 2``.
 
 The configurations before ``+ subspace`` run on the full plate (``plate.subspace =
@@ -45,14 +52,19 @@ ROOT = Path(__file__).resolve().parent.parent
 SCENES = ROOT / "demos" / "scenes"
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
 
+# (label, scene changes, ranks, devices that are no scene key: see worker)
+OLD = {"in_plane_forms": False, "goal_eta": 0.0, "early_refactor": False}
 CONFIGS = [
-    ("full Newton", {"solver": {"newton": "full"}, "plate": {"subspace": "full"}}, 1),
+    ("full Newton", {"solver": {"newton": "full"}, "plate": {"subspace": "full"}}, 1, OLD),
     ("reuse", {"solver": {"newton": "reuse"},
-               "optimization": {"predictor": False, "state_tolerance": 0.0}}, 1),
-    ("+ predictor", {"optimization": {"predictor": True, "state_tolerance": 0.0}}, 1),
-    ("+ tolerance", {"optimization": {"state_tolerance": 1e-8}}, 1),
-    ("+ subspace", {"plate": {"subspace": "in_plane"}}, 1),
-    ("2 ranks", {}, 2),
+               "optimization": {"predictor": False, "state_tolerance": 0.0}}, 1, OLD),
+    ("+ predictor", {"optimization": {"predictor": True, "state_tolerance": 0.0}}, 1, OLD),
+    ("+ tolerance", {"optimization": {"state_tolerance": 1e-8}}, 1, OLD),
+    ("+ subspace", {"plate": {"subspace": "in_plane"}}, 1, OLD),
+    ("+ in-plane forms", {}, 1, {**OLD, "in_plane_forms": True}),
+    ("+ goal correction", {}, 1, {"goal_eta": 0.1, "early_refactor": False}),
+    ("+ early refactorization", {}, 1, {}),
+    ("2 ranks", {}, 2, {}),
 ]
 
 
@@ -64,7 +76,12 @@ def merge(base: dict, extra: dict) -> dict:
 
 
 def worker(raw: dict) -> dict:
-    """One optimization in this process; returns its measurements."""
+    """One optimization in this process; returns its measurements.  ``raw["_devices"]``
+    switches devices that are no scene key off (the defaults are on):
+    ``in_plane_forms = False`` makes the solvers on the in-plane subspace use the model's
+    own (linear-strain) residual form, ``goal_eta = 0`` lands the last correction of a
+    goal-stopped state solve 1e-4 below the residual tolerance, ``early_refactor = False``
+    factorizes only after a design's adjoint."""
     import dolfinx_solver  # noqa: F401
 
     from mpi4py import MPI
@@ -73,14 +90,25 @@ def worker(raw: dict) -> dict:
     PETSc.Log.begin()
     from dea_fenicsx.base import scene
     from dea_fenicsx.design import optimizer
+    from dea_fenicsx.physics import forms
     from dea_fenicsx.solve import problem
 
+    devices = raw.pop("_devices", {})
+    if not devices.get("in_plane_forms", True):
+        forms.PlateModel.residual_forms = lambda m, subspace="full": (m._R_ufl,
+                                                                       m.residual_form)
     t0 = time.perf_counter()
     setup = problem.build(scene.validate(raw))
     opt = optimizer.Optimizer(setup)
+    reuse = opt.states.solver.reuse
+    for key in ("goal_eta", "early_refactor"):
+        if key in devices and reuse is not None:
+            setattr(reuse.options, key, devices[key])
     t1 = time.perf_counter()
+    c1 = time.process_time()
     reason = opt.run()
     t2 = time.perf_counter()
+    cpu = time.process_time() - c1
     fact = PETSc.Log.Event("MatCholFctrNum").getPerfInfo()
     solves = PETSc.Log.Event("MatSolve").getPerfInfo()
     solver = opt.states.solver
@@ -91,7 +119,8 @@ def worker(raw: dict) -> dict:
     else:
         per_factor = (tim["tangent"] + tim["transfer"] + fact["time"]) / max(fact["count"], 1)
     h = opt.history
-    out = {"loop": t2 - t1, "build": t1 - t0, "iterations": len(h.objective), "stop": reason,
+    out = {"loop": t2 - t1, "cpu": MPI.COMM_WORLD.allreduce(cpu, op=MPI.MAX),
+           "build": t1 - t0, "iterations": len(h.objective), "stop": reason,
            "objective": h.objective[-1], "volume": h.volume_fraction[-1],
            "solve": sum(h.t_solve), "adjoint": sum(h.t_adjoint), "update": sum(h.t_update),
            "factorizations": fact["count"], "backsolves": solves["count"],
@@ -153,22 +182,23 @@ def main() -> None:
     for name in scenes:
         base = scene_of(name, args.quick)
         raw = base
-        for label, extra, ranks in CONFIGS:
+        for label, extra, ranks, devices in CONFIGS:
+            raw = merge(raw, extra) if label != "2 ranks" else raw
             if wanted and label not in wanted:
                 continue
             if label == "+ subspace" and not has_key("plate", "subspace"):
                 continue
-            raw = merge(raw, extra) if label != "2 ranks" else raw
             print(f"{name}: {label} ...", flush=True)
-            res = run_config(raw, ranks)
+            res = run_config({**raw, "_devices": devices}, ranks)
             if res is not None:
                 rows.append((name, label, res))
-    head = (f"{'scene':32s} {'config':12s} {'loop s':>7s} {'solve':>6s} {'adj':>5s} "
+    head = (f"{'scene':32s} {'config':23s} {'loop s':>7s} {'CPU s':>6s} {'solve':>6s} {'adj':>5s} "
             f"{'upd':>5s} {'fact':>5s} {'f-eq':>6s} {'solves':>6s} {'Newton':>6s} "
             f"{'Krylov':>6s} {'its':>4s} {'stop':>14s} {'objective':>12s}")
     print("\n" + head)
     for name, label, r in rows:
-        print(f"{name:32s} {label:12s} {r['loop']:7.1f} {r['solve']:6.1f} {r['adjoint']:5.1f} "
+        print(f"{name:32s} {label:23s} {r['loop']:7.1f} {r['cpu']:6.1f} {r['solve']:6.1f} "
+              f"{r['adjoint']:5.1f} "
               f"{r['update']:5.1f} {r['factorizations']:5d} {r['factor_equivalents']:6.0f} "
               f"{r['backsolves']:6d} {r['newton']:6d} {r['krylov']:6d} {r['iterations']:4d} "
               f"{r['stop']:>14s} {r['objective']:12.6e}")

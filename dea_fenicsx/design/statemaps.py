@@ -163,6 +163,7 @@ class StateMap:
             self.sens.adjoint(self.solver, dJdq, refactor=self._its == 0)
             return
         n = len(self.solver.x.array)
+        self.solver.reuse.refactor_if_due()  # a factorization due after it: before it
         self.sens.adjoint(self.solver, dJdq, guess=case.lam)
         case.lam = self.sens.lam.x.array[:n].copy()
         self.solver.reuse.end_problem()

@@ -91,7 +91,9 @@ class ReuseOptions:
     correction below the goal's residual bound whose state misses the goal is solved to
     ``goal_eta`` times the missing factor :math:`\\text{tol}/|w^T R|` (0: to the landing
     tolerance of :func:`forcing`, as before; measured on the default scene: 894 against
-    1,195 Krylov iterations of the state solves, the objective the same to 3e-11).
+    1,195 Krylov iterations of the state solves, the objective the same to 3e-11);
+    ``early_refactor``: a factorization due after a design's adjoint is made before it
+    (:meth:`FactorReuse.refactor_if_due`).
     """
 
     refactor_after: int = 30
@@ -103,6 +105,7 @@ class ReuseOptions:
     max_it: int = 12
     ritz_floor: float = 0.1
     goal_eta: float = 0.1
+    early_refactor: bool = True
 
 
 class _TangentAction:
@@ -165,6 +168,8 @@ class FactorReuse:
         self._need_factor = True
         self.timings = {"factor": 0.0, "krylov": 0.0}
         self._mark, self._cycle = 0, []
+        self._last_adjoint = 0  # Krylov iterations of the last adjoint (refactor_if_due)
+        self.early_refactorizations = 0  # of the factorizations, those of refactor_if_due
         self._at = None  # (q, phi, voltage, load factor) of the factorization
 
     # -- the factorization ---------------------------------------------------------------
@@ -287,6 +292,26 @@ class FactorReuse:
         if cost > (self.options.factor_cost + sum(self._cycle)) / len(self._cycle):
             self._need_factor = True
 
+    def refactor_if_due(self) -> bool:
+        """Within a problem, after its state solves and before its adjoint
+        (``options.early_refactor``): factorize now, at the converged state, if
+        :meth:`end_problem` is expected to ask for a new factorization after the adjoint --
+        its rule with the problem's cost predicted as the state solves' Krylov iterations
+        plus those of the last adjoint solve.  The adjoint is then solved with the new
+        factorization (a few Krylov iterations instead of 10-15) and the next problem
+        starts from it; the adjoint's cost opens the new cycle.  Measured on the default
+        scene: 1,410 against 1,693 Krylov iterations, 29 against 25 factorizations, the
+        objective the same to 1e-10.  Returns whether it factorized."""
+        if not self.options.early_refactor or self.factorizations == 0 or self._need_factor:
+            return False
+        cost = self.krylov_iterations - self._mark + self._last_adjoint
+        if cost <= (self.options.factor_cost + sum(self._cycle) + cost) / (len(self._cycle) + 1):
+            return False
+        self.refactor()
+        self.early_refactorizations += 1
+        self._mark = self.krylov_iterations
+        return True
+
     # -- checkpoints -------------------------------------------------------------------------
     def snapshot(self) -> dict[str, np.ndarray]:
         """What makes the kept factorization again (:meth:`restore`): the state, level
@@ -296,7 +321,8 @@ class FactorReuse:
         q, phi, voltage, factor = self._at
         out = {"q": q, "voltage": np.array(voltage), "load_factor": np.array(factor),
                "cycle": np.array(self._cycle, dtype=float),
-               "need": np.array(self._need_factor)}
+               "need": np.array(self._need_factor),
+               "last_adjoint": np.array(self._last_adjoint)}
         if phi is not None:
             out["phi"] = phi
         return out
@@ -318,6 +344,7 @@ class FactorReuse:
             self._set(*saved)
         self._cycle = [float(c) for c in snap["cycle"]]
         self._need_factor = bool(snap["need"])
+        self._last_adjoint = int(snap["last_adjoint"]) if "last_adjoint" in snap else 0
         self.fresh = False
 
     def _set(self, q, phi, voltage, factor) -> None:
@@ -419,11 +446,13 @@ class FactorReuse:
         ``rhs``/``out`` PETSc vectors.  Returns the Krylov iterations."""
         rtol = self.options.adjoint_rtol if rtol is None else rtol
         if guess is None:
-            return self.linear_solve(rhs, out, rtol)
+            self._last_adjoint = self.linear_solve(rhs, out, rtol)
+            return self._last_adjoint
         guess.copy(out)
         self.ksp.setInitialGuessNonzero(True)
         try:
-            return self.linear_solve(rhs, out, rtol)
+            self._last_adjoint = self.linear_solve(rhs, out, rtol)
+            return self._last_adjoint
         finally:
             self.ksp.setInitialGuessNonzero(False)
 
