@@ -90,7 +90,14 @@ class StateMap:
 
     Args:
         setup: the built scene (a level-set electrode).
+
+    ``early_refactor``: whether :meth:`adjoint_solve` lets the kept factorization be
+    renewed before the adjoint (:meth:`reuse.FactorReuse.refactor_if_due`; the plate's
+    state map does, the mechanism's, whose bordered Newton solves its own auxiliary
+    systems with the factorization, does not).
     """
+
+    early_refactor = False
 
     def __init__(self, setup):
         self.setup = setup
@@ -163,7 +170,8 @@ class StateMap:
             self.sens.adjoint(self.solver, dJdq, refactor=self._its == 0)
             return
         n = len(self.solver.x.array)
-        self.solver.reuse.refactor_if_due()  # a factorization due after it: before it
+        if self.early_refactor:  # a factorization due after the adjoint: before it
+            self.solver.reuse.refactor_if_due()
         self.sens.adjoint(self.solver, dJdq, guess=case.lam)
         case.lam = self.sens.lam.x.array[:n].copy()
         self.solver.reuse.end_problem()
@@ -325,6 +333,8 @@ class StateMap:
 
 class PlateStateMap(StateMap):
     """A plate held by its boundary conditions (:class:`newton.NewtonSolver`)."""
+
+    early_refactor = True
 
     def __init__(self, setup):
         super().__init__(setup)
