@@ -15,9 +15,9 @@ The electrode optimization of the planar DEA, run in one go with
 * ``+ in-plane forms``: on the subspace, residuals and tangent actions from the
   constant-strain energy (``PlateModel.residual_forms``, equal there to round-off);
 * ``+ goal correction``: the last correction of a state solve with an objective goal
-  solved to what the goal still needs (``ReuseOptions.goal_eta``);
+  solved to what the goal still needs (``ReuseOptions.goal_eta``; this is the default);
 * ``+ early refactorization``: a factorization due after a design's adjoint made before
-  it (``ReuseOptions.early_refactor``; this is the default);
+  it (``ReuseOptions.early_refactor``, not the default);
 * ``2 ranks``: the default on ``mpiexec -n 2``.
 
 The configurations before ``+ subspace`` run on the full plate (``plate.subspace =
@@ -62,8 +62,8 @@ CONFIGS = [
     ("+ tolerance", {"optimization": {"state_tolerance": 1e-8}}, 1, OLD),
     ("+ subspace", {"plate": {"subspace": "in_plane"}}, 1, OLD),
     ("+ in-plane forms", {}, 1, {**OLD, "in_plane_forms": True}),
-    ("+ goal correction", {}, 1, {"goal_eta": 0.1, "early_refactor": False}),
-    ("+ early refactorization", {}, 1, {}),
+    ("+ goal correction", {}, 1, {}),
+    ("+ early refactorization", {}, 1, {"early_refactor": True}),
     ("2 ranks", {}, 2, {}),
 ]
 
@@ -80,8 +80,8 @@ def worker(raw: dict) -> dict:
     switches devices that are no scene key off (the defaults are on):
     ``in_plane_forms = False`` makes the solvers on the in-plane subspace use the model's
     own (linear-strain) residual form, ``goal_eta = 0`` lands the last correction of a
-    goal-stopped state solve 1e-4 below the residual tolerance, ``early_refactor = False``
-    factorizes only after a design's adjoint."""
+    goal-stopped state solve 1e-4 below the residual tolerance; ``early_refactor = True``
+    switches the early refactorization on (it is off by default)."""
     import dolfinx_solver  # noqa: F401
 
     from mpi4py import MPI

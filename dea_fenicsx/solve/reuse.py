@@ -93,7 +93,9 @@ class ReuseOptions:
     tolerance of :func:`forcing`, as before; measured on the default scene: 894 against
     1,195 Krylov iterations of the state solves, the objective the same to 3e-11);
     ``early_refactor``: a factorization due after a design's adjoint is made before it
-    (:meth:`FactorReuse.refactor_if_due`).
+    (:meth:`FactorReuse.refactor_if_due`; off by default: on the 40x40 design loop it
+    moved the last digits enough for the loop to end at the neighbouring optimum,
+    0.6042 mm after 177 iterations, instead of 0.6121 mm after 91).
     """
 
     refactor_after: int = 30
@@ -105,7 +107,7 @@ class ReuseOptions:
     max_it: int = 12
     ritz_floor: float = 0.1
     goal_eta: float = 0.1
-    early_refactor: bool = True
+    early_refactor: bool = False
 
 
 class _TangentAction:
