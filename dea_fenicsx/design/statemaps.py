@@ -90,7 +90,14 @@ class StateMap:
 
     Args:
         setup: the built scene (a level-set electrode).
+
+    ``early_refactor``: whether :meth:`adjoint_solve` lets the kept factorization be
+    renewed before the adjoint (:meth:`reuse.FactorReuse.refactor_if_due`; the plate's
+    state map does, the mechanism's, whose bordered Newton solves its own auxiliary
+    systems with the factorization, does not).
     """
+
+    early_refactor = False
 
     def __init__(self, setup):
         self.setup = setup
@@ -163,6 +170,8 @@ class StateMap:
             self.sens.adjoint(self.solver, dJdq, refactor=self._its == 0)
             return
         n = len(self.solver.x.array)
+        if self.early_refactor:  # a factorization due after the adjoint: before it
+            self.solver.reuse.refactor_if_due()
         self.sens.adjoint(self.solver, dJdq, guess=case.lam)
         case.lam = self.sens.lam.x.array[:n].copy()
         self.solver.reuse.end_problem()
@@ -324,6 +333,8 @@ class StateMap:
 class PlateStateMap(StateMap):
     """A plate held by its boundary conditions (:class:`newton.NewtonSolver`)."""
 
+    early_refactor = True
+
     def __init__(self, setup):
         super().__init__(setup)
         o = setup.plan.optimization
@@ -410,7 +421,8 @@ class PlateStateMap(StateMap):
             return
         if self._dR_dphi is None:
             self._dphi = fem.Function(model.V_phi)
-            self._dR_dphi = fem.form(ufl.derivative(model._R_ufl, model.phi, self._dphi))
+            self._dR_dphi = fem.form(ufl.derivative(solver.residual_ufl, model.phi,
+                                                    self._dphi))
         self._dphi.x.array[:] = model.phi.x.array - phi_old
         vb = fp.assemble_vector(self._dR_dphi)
         vb.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)

@@ -21,6 +21,9 @@ Inner tolerances: Eisenstat-Walker's :math:`\\eta_k = 0.9(\\|R_k\\|/\\|R_{k-1}\\
 its rate up to the inner accuracy; the correction expected to reach the residual
 tolerance :math:`\\tau` is solved to :math:`10^{-4}\\tau/\\|R_k\\|` (:data:`LAND`,
 :func:`forcing`), so the state lands as far below the tolerance as a full Newton step.
+A solve with an objective goal (a dual-weighted residual bound, ``goal`` of
+:meth:`FactorReuse.solve`) stops at the goal instead, and its last correction is solved
+only to what the goal still needs (``ReuseOptions.goal_eta``).
 
 When to factorize anew (:meth:`FactorReuse.end_problem`): when the last problem's Krylov
 iterations exceed the running average cost per problem of the factorization's cycle,
@@ -84,7 +87,15 @@ class ReuseOptions:
     per solve; ``factor_cost``: a factorization with its tangent assembly in Krylov
     iterations (measured: 20 at 20x20 ANCF, 26 at 40x40, 2 cores);
     ``ritz_floor``: a Ritz value of :math:`K P^{-1}` with real part below this is an
-    inertia suspect.
+    inertia suspect; ``goal_eta``: with an objective goal (:meth:`FactorReuse.solve`), a
+    correction below the goal's residual bound whose state misses the goal is solved to
+    ``goal_eta`` times the missing factor :math:`\\text{tol}/|w^T R|` (0: to the landing
+    tolerance of :func:`forcing`, as before; measured on the default scene: 894 against
+    1,195 Krylov iterations of the state solves, the objective the same to 3e-11);
+    ``early_refactor``: a factorization due after a design's adjoint is made before it
+    (:meth:`FactorReuse.refactor_if_due`; off by default: on the 40x40 design loop it
+    moved the last digits enough for the loop to end at the neighbouring optimum,
+    0.6042 mm after 177 iterations, instead of 0.6121 mm after 91).
     """
 
     refactor_after: int = 30
@@ -95,6 +106,8 @@ class ReuseOptions:
     adjoint_rtol: float = 1e-8
     max_it: int = 12
     ritz_floor: float = 0.1
+    goal_eta: float = 0.1
+    early_refactor: bool = False
 
 
 class _TangentAction:
@@ -157,6 +170,8 @@ class FactorReuse:
         self._need_factor = True
         self.timings = {"factor": 0.0, "krylov": 0.0}
         self._mark, self._cycle = 0, []
+        self._last_adjoint = 0  # Krylov iterations of the last adjoint (refactor_if_due)
+        self.early_refactorizations = 0  # of the factorizations, those of refactor_if_due
         self._at = None  # (q, phi, voltage, load factor) of the factorization
         self._polished = None
 
@@ -305,6 +320,26 @@ class FactorReuse:
         if cost > (self.options.factor_cost + sum(self._cycle)) / len(self._cycle):
             self._need_factor = True
 
+    def refactor_if_due(self) -> bool:
+        """Within a problem, after its state solves and before its adjoint
+        (``options.early_refactor``): factorize now, at the converged state, if
+        :meth:`end_problem` is expected to ask for a new factorization after the adjoint --
+        its rule with the problem's cost predicted as the state solves' Krylov iterations
+        plus those of the last adjoint solve.  The adjoint is then solved with the new
+        factorization (a few Krylov iterations instead of 10-15) and the next problem
+        starts from it; the adjoint's cost opens the new cycle.  Measured on the default
+        scene: 1,410 against 1,693 Krylov iterations, 29 against 25 factorizations, the
+        objective the same to 1e-10.  Returns whether it factorized."""
+        if not self.options.early_refactor or self.factorizations == 0 or self._need_factor:
+            return False
+        cost = self.krylov_iterations - self._mark + self._last_adjoint
+        if cost <= (self.options.factor_cost + sum(self._cycle) + cost) / (len(self._cycle) + 1):
+            return False
+        self.refactor()
+        self.early_refactorizations += 1
+        self._mark = self.krylov_iterations
+        return True
+
     # -- checkpoints -------------------------------------------------------------------------
     def snapshot(self) -> dict[str, np.ndarray]:
         """What makes the kept factorization again (:meth:`restore`): the state, level
@@ -314,7 +349,8 @@ class FactorReuse:
         q, phi, voltage, factor = self._at
         out = {"q": q, "voltage": np.array(voltage), "load_factor": np.array(factor),
                "cycle": np.array(self._cycle, dtype=float),
-               "need": np.array(self._need_factor)}
+               "need": np.array(self._need_factor),
+               "last_adjoint": np.array(self._last_adjoint)}
         if phi is not None:
             out["phi"] = phi
         return out
@@ -336,6 +372,7 @@ class FactorReuse:
             self._set(*saved)
         self._cycle = [float(c) for c in snap["cycle"]]
         self._need_factor = bool(snap["need"])
+        self._last_adjoint = int(snap["last_adjoint"]) if "last_adjoint" in snap else 0
         self.fresh = False
 
     def _set(self, q, phi, voltage, factor) -> None:
@@ -377,12 +414,15 @@ class FactorReuse:
         t0 = time.perf_counter()
         its = 0
         try:
+            dwr = [np.inf]  # the last dual-weighted residual |w^T R| (with a goal)
+
             def done(norm):
                 if norm <= atol:
                     return True
                 if goal is None or norm > goal[2]:
                     return False
-                return abs(goal[0].dot(F)) <= goal[1]
+                dwr[0] = abs(goal[0].dot(F))
+                return dwr[0] <= goal[1]
 
             s._residual(None, s.x, F)
             norm = F.norm()
@@ -395,6 +435,14 @@ class FactorReuse:
                     # towards the loose residual bound of the objective's goal: just below
                     # it, where the goal is checked before a landing correction is spent
                     eta = forcing(eta, norm, goal[2], self.options, land=0.5)
+                elif goal is not None and self.options.goal_eta > 0:
+                    # below it, the goal not met: a correction that cuts the dual-weighted
+                    # residual by the factor still missing (times goal_eta), not one that
+                    # lands LAND times below atol; at most eta_first, and never tighter
+                    # than the landing correction
+                    eta = min(self.options.eta_first,
+                              max(self.options.goal_eta * goal[1] / dwr[0],
+                                  forcing(eta, norm, atol, self.options)))
                 else:
                     eta = forcing(eta, norm, atol, self.options)
                 F.scale(-1.0)
@@ -426,11 +474,13 @@ class FactorReuse:
         ``rhs``/``out`` PETSc vectors.  Returns the Krylov iterations."""
         rtol = self.options.adjoint_rtol if rtol is None else rtol
         if guess is None:
-            return self.linear_solve(rhs, out, rtol)
+            self._last_adjoint = self.linear_solve(rhs, out, rtol)
+            return self._last_adjoint
         guess.copy(out)
         self.ksp.setInitialGuessNonzero(True)
         try:
-            return self.linear_solve(rhs, out, rtol)
+            self._last_adjoint = self.linear_solve(rhs, out, rtol)
+            return self._last_adjoint
         finally:
             self.ksp.setInitialGuessNonzero(False)
 
