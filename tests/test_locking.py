@@ -32,7 +32,7 @@ def moduli(nu, law):
     return mu, (E * nu / ((1 + nu) * (1 - 2 * nu)) if law == "logJ" else E / (3 * (1 - 2 * nu)))
 
 
-def strip_tip(nx, ny, nu, law="logJ", variant="ancf", thickness_strain="linear", load=P,
+def strip_tip(nx, ny, nu, law="logJ", variant="ancf", thickness_strain="enhanced", load=P,
               steps=1):
     """Tip deflection / beam theory of the strip on an nx x ny mesh (ny even)."""
     msh = dolfinx_mesh.to_dolfinx(meshes.rectangle(0, 0, L, B, nx, ny), MPI.COMM_WORLD)
@@ -69,12 +69,15 @@ def test_strip_bends_as_beam_theory(nu, law):
 def test_constant_thickness_strain_locks():
     """The old kinematics on the same mesh: the bending part of the thickness strain is
     blocked, so the strip bends with E / (1 - nu^2) (0.91 of beam theory at nu = 0.3: the
-    locking the enhancement removes), and the two agree at nu = 0 (nothing to block)."""
+    locking the enhancement removes), and the two agree at nu = 0 (nothing to block); the
+    'enhanced' plate's beta only sees the second-order thickness misfit of the small
+    deflection there (w / L ~ 3e-5: 2e-9 relative)."""
     ratio = strip_tip(32, 2, 0.3, thickness_strain="constant")
     assert abs(ratio / (1 - 0.3**2) - 1) < 1e-2, ratio
     a = strip_tip(16, 2, 0.0, thickness_strain="constant")
-    b = strip_tip(16, 2, 0.0)
-    assert abs(a - b) < 1e-10 and abs(a - 1) < 1e-2
+    b = strip_tip(16, 2, 0.0, thickness_strain="linear")
+    c = strip_tip(16, 2, 0.0)
+    assert abs(a - b) < 1e-10 and abs(a - 1) < 1e-2 and abs(c - b) < 1e-8
 
 
 def test_large_deflection_agrees_with_reference_solver():
@@ -117,13 +120,14 @@ def test_strip_converged_mesh(variant):
     assert abs(ratio - 1) < 5e-3, ratio
 
 
-def _bent_model(law="logJ", thickness_points=2):
+def _bent_model(law="logJ", thickness_points=2, thickness_strain="enhanced"):
     pm = meshes.rectangle(0, 0, 0.02, 0.01, 3, 2, distortion=0.2, seed=4)
     msh = dolfinx_mesh.to_dolfinx(pm, MPI.COMM_WORLD)
     space = kinematics.plate_space(msh, "ancf")
     mu = 5e4
     m = forms.PlateModel(space, 1e-3, forms.Material(mu, 100 * mu, law, eps=4.16e-11),
-                         quadrature_degree=4, thickness_points=thickness_points)
+                         quadrature_degree=4, thickness_points=thickness_points,
+                         thickness_strain=thickness_strain)
     m.voltage.value = 1.5e4
     # a bent state: r = (x, y, k x^2 / 2) with the director turned with the slope
     # (curvature k = 20 / m, bending strain k H / 2 = 1e-2), plus a random perturbation
@@ -153,23 +157,30 @@ def _at_points(m, expr):
     return fem.Expression(expr, pts).eval(msh, cells)
 
 
+@pytest.mark.parametrize("strain", ["linear", "enhanced"])
 @pytest.mark.parametrize("law", ["logJ", "penalty"])
-def test_condensation_converged_and_taylor(law):
-    """At a bent state with voltage: the unrolled Newton iterations leave E_alpha at
-    round-off (relative to the thickness-moment scale of the stress), alpha is far from 0,
-    and the residual and tangent pass Taylor checks against the energy (remainders
-    O(h^2) and O(h^3)) and each other (O(h^2))."""
+def test_condensation_converged_and_taylor(law, strain):
+    """At a bent state with voltage: the unrolled Newton iterations leave the stationarity
+    residuals E_alpha (and E_beta of 'enhanced') at round-off (relative to their values at
+    the start of the iteration, p = 0), alpha is far from 0, and the residual and tangent
+    pass Taylor checks against the energy (remainders O(h^2) and O(h^3)) and each other
+    (O(h^2))."""
     import dolfinx.fem as fem
 
-    m, space = _bent_model(law)
-    held, alpha_ufl, E = m._held
+    m, space = _bent_model(law, thickness_strain=strain)
+    held, values, E = m._held
     one = ufl.as_ufl(1.0)
-    E_aa = ufl.derivative(ufl.derivative(E, held, one), held, one)
-    alpha = _at_points(m, alpha_ufl)
-    res = _at_points(m, m.thickness_residual)
-    first = _at_points(m, ufl.replace(E_aa, {held: alpha_ufl}) * alpha_ufl)  # ~ E_alpha(0)
+    at_zero = {h: ufl.as_ufl(0.0) for h in held}
+    alpha = _at_points(m, m.thickness_parameter)
     assert np.abs(alpha).max() * 0.5e-3 > 1e-3  # z alpha: a bending-size thickness strain
-    assert np.abs(res).max() < 1e-13 * np.abs(first).max(), (res, first)
+    residuals = [m.thickness_residual, m.mean_thickness_residual][:len(held)]
+    for h, res in zip(held, residuals, strict=True):
+        first = _at_points(m, ufl.replace(ufl.derivative(E, h, one), at_zero))  # E_p(0)
+        res = _at_points(m, res)
+        assert np.abs(first).max() > 0 and np.abs(res).max() < 1e-13 * np.abs(first).max(), \
+            (res, first)
+    if strain == "enhanced":  # beta is a real unknown of the bent, voltage-loaded state
+        assert np.abs(_at_points(m, m.mean_thickness_parameter)).max() > 1e-6
 
     solver = newton.NewtonSolver(m, np.zeros(0, np.int32))
     K = solver.tangent().copy()

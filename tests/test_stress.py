@@ -122,13 +122,13 @@ def test_stress_main_only_and_bad_arguments(tmp_path, capsys):
     assert "3 clean, 0 FAIL" in capsys.readouterr().out
 
 
-@pytest.mark.xfail(strict=True, reason="a spurious out-of-plane mode of the ANCF plate at "
-                   "large bulk ratios with a partial electrode (docs/stability.md); the "
-                   "locking-free plate (issue 13, item 1) should remove it: then drop the xfail")
 def test_ancf_planar_dea_at_bulk_ratio_1e5_reaches_5kV_like_lagrange():
     """The prestretched planar DEA (177 kPa of tension, Maxwell stress 4.7 kPa at 2.66 kV)
     has no physical instability below 5 kV; the Lagrange plate reaches it at kappa/mu =
-    1e5, the ANCF plate stops at 2657 V (the reference solver too)."""
+    1e5.  The ANCF plate of plate.thickness_strain = 'linear' stopped at 2657 V (the
+    reference solver too): the polluted pointwise pressure of its bilinear director (a
+    spurious out-of-plane mode, docs/stability.md); the default 'enhanced' plate reaches
+    5 kV."""
     raw = stress.planar_dea(2.0)
     raw["material"].update(law="logJ", bulk_ratio=1e5)
     r = stress.run_cell(stress.Cell("bulk", "ancf", raw))

@@ -200,13 +200,16 @@ SECTIONS: dict[str, list[Key]] = {
             check=lambda v: None if 1 <= v <= 12 else "an integer in [1, 12]"),
         Key("thickness_points", (int,), 2, "-", "Gauss points through the thickness.",
             check=lambda v: None if 1 <= v <= 5 else "an integer in [1, 5]"),
-        Key("thickness_strain", (str,), "linear", "-",
-            "Transverse normal strain of the ancf and lagrange plates: 'linear' = the "
-            "enhanced thickness stretch (1 + z alpha) d, alpha condensed at each in-plane "
-            "point (EAS of the 7-parameter shell: free of Poisson thickness locking in "
-            "bending); 'constant' = the director alone (bends 11 % too stiff at nu = 0.3, "
-            "46 % at nu = 0.4995).  Same answer for planar states and for thickness_points "
-            "= 1; the membrane ignores it (docs/model.md).", choices=("linear", "constant")),
+        Key("thickness_strain", (str,), "enhanced", "-",
+            "Transverse normal strain of the ancf and lagrange plates: 'enhanced' = the "
+            "thickness stretch (1 + beta + z alpha) d, alpha and beta condensed at each "
+            "in-plane point (beta, stabilized by mu beta^2 / 2, keeps the plane-stress "
+            "condition pointwise: no pressure pollution at large bulk ratios); 'linear' = "
+            "(1 + z alpha) d, alpha only (EAS of the 7-parameter shell: free of Poisson "
+            "thickness locking in bending; the ANCF plate shows a spurious out-of-plane "
+            "mode at large bulk ratios); 'constant' = the director alone (bends 11 % too "
+            "stiff at nu = 0.3, 46 % at nu = 0.4995).  The membrane ignores it "
+            "(docs/model.md).", choices=("enhanced", "linear", "constant")),
     ],
     "material": [
         Key("law", (str,), "logJ", "-",

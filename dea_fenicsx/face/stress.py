@@ -147,9 +147,8 @@ EPS = EPS_R * EPS0
 A_FILM, H_FILM, T_EDGE, V_FILM = 0.01, 1.0e-3, 150.0, 30000.0  # the dead-load film
 
 
-SPURIOUS_MODE = ("ANCF: an out-of-plane mode goes negative far below any physical "
-                 "instability, the lower the larger kappa/mu (Lagrange reaches 20 kV); "
-                 "see docs/stability.md")
+PULL_IN = ("the electroded part's limit point, about 11.7 kV on 4 x 4 (the membrane, "
+           "plane stress exact, 12.1 kV); see docs/stability.md")
 
 
 @dataclass
@@ -324,7 +323,7 @@ def cells(full: bool = False) -> list[Cell]:
             raw = planar_dea(2.0, field_mv=150.0)
             raw["voltage"]["steps"] = n
             out.append(Cell("steps", f"planar DEA {n}", raw, row="steps DEA", col=f"{n}",
-                            note=SPURIOUS_MODE))
+                            note=PULL_IN))
     # --- bulk ratio, both laws
     ratios = (1e1, 1e2, 1e3, 1e4, 1e5) if full else (1e1, 1e3, 1e5)
     for law in ("logJ", "penalty"):
@@ -338,8 +337,7 @@ def cells(full: bool = False) -> list[Cell]:
             raw = planar_dea(2.0)
             raw["material"].update(law=law, bulk_ratio=k)
             out.append(Cell("bulk", f"planar DEA {law} {k:.0e}", raw,
-                            row=f"bulk DEA {law}", col=f"{k:.0e}",
-                            note=SPURIOUS_MODE if k >= 1e4 else ""))
+                            row=f"bulk DEA {law}", col=f"{k:.0e}"))
     # --- mesh distortion, grading, aspect ratio (homogeneous: exact on any mesh)
     for d in ((0.0, 0.1, 0.2, 0.24, 0.3, 0.4) if full else (0.0, 0.2, 0.3)):
         raw, exp = membrane(geometry={"divisions": [4, 4]})

@@ -74,7 +74,7 @@ class PlateModel:
     # follower pressures [p Pa]: physics.loads
     moment_loads: list = field(default_factory=list)
     pressure_loads: list = field(default_factory=list)
-    thickness_strain: str = "linear"  # "linear" (enhanced, locking-free) | "constant"
+    thickness_strain: str = "enhanced"  # "enhanced" | "linear" | "constant" (docs/model.md)
 
     def __post_init__(self):
         import dolfinx.fem as fem
@@ -86,9 +86,11 @@ class PlateModel:
             raise ValueError(f"unknown thickness strain '{self.thickness_strain}' (expected one "
                              f"of {kinematics.THICKNESS_STRAINS})")
         # one thickness point (z = 0) cannot see the enhancement: 'linear' = 'constant' there
-        self._enhanced = (self.thickness_strain == "linear" and self.thickness_points > 1
-                          and self.space.variant != "membrane")
+        self._enhanced = (self.space.variant != "membrane" and (
+            self.thickness_strain == "enhanced"
+            or (self.thickness_strain == "linear" and self.thickness_points > 1)))
         self.thickness_parameter = None  # UFL alpha of the enhanced plate
+        self.mean_thickness_parameter = None  # UFL beta of thickness_strain 'enhanced'
         msh = self.space.mesh
         self.voltage = fem.Constant(msh, 0.0)
         self.load_factor = fem.Constant(msh, 0.0)
@@ -228,47 +230,71 @@ class PlateModel:
         law, mu, bulk, eps = self.material.law, self._mu, self._bulk, self._eps
         rule = kinematics.thickness_rule(self.H, self.thickness_points)
         inv = [kinematics.thickness_invariants(r0, d, z) for z, _ in rule]
+        mean = self.thickness_strain == "enhanced"  # the constant-in-z parameter beta too
 
-        def parts(alpha):
+        def parts(alpha, beta=0.0):
             W_el = W_es = 0
             for (z, wz), (a, dd, J0, area2) in zip(rule, inv, strict=True):
-                t = 1 + z * alpha
+                t = 1 + beta + z * alpha
                 J = t * J0
                 W_el += wz * material.neo_hookean_invariants(a + t * t * dd, J, mu, bulk, law)
                 W_es += wz * material.electrostatic_enthalpy_invariants(area2, J, eps, e_nom)
+            if mean:
+                W_el += self.H * mu / 2 * beta * beta
             return W_el, W_es
 
-        def total(alpha):
-            W_el, W_es = parts(alpha)
+        def total(*params):
+            W_el, W_es = parts(*params)
             return W_el + h_e * W_es
 
-        alpha = material.condensed_thickness_parameter(total)
-        av = ufl.variable(alpha)
-        self.thickness_parameter = alpha
-        self.thickness_residual = ufl.diff(total(av), av)
+        dg0 = fem.functionspace(self.space.mesh, ("DG", 0))
+        linear = len(rule) > 1  # with one point (z = 0) alpha does nothing: beta alone
+        if mean and linear:
+            alpha, beta = material.condensed_thickness_parameters(total)
+        elif mean:
+            alpha, beta = 0.0, material.condensed_thickness_parameter(
+                lambda b: total(0.0, b), material.MEAN_THICKNESS_ITERATIONS)
+        else:
+            alpha, beta = material.condensed_thickness_parameter(total), 0.0
+        held_a = fem.Function(dg0) if linear else 0.0
+        held_b = fem.Function(dg0) if mean else 0.0
+        pairs = [(h, v) for h, v in ((held_a, alpha), (held_b, beta)) if h != 0.0]
+        av, bv = (ufl.variable(ufl.as_ufl(v)) for v in (alpha, beta))
+        self.thickness_parameter = alpha if linear else None
+        self.mean_thickness_parameter = beta if mean else None
+        self.thickness_residual = ufl.diff(total(av, bv), av) if linear else None
+        self.mean_thickness_residual = ufl.diff(total(av, bv), bv) if mean else None
+
         def det_F(z):  # J = t J0; an inverted point (J0 <= 0, alpha NaN there) reports J0
             J0 = kinematics.thickness_invariants(r0, d, z)[2]
-            return ufl.conditional(ufl.gt(J0, 0), (1 + z * alpha) * J0, J0)
+            return ufl.conditional(ufl.gt(J0, 0), (1 + beta + z * alpha) * J0, J0)
 
         self._detF = det_F
-        held = fem.Function(fem.functionspace(self.space.mesh, ("DG", 0)))
-        self._held = (held, alpha, total(held))
-        return parts(held)
+        self._held = ([h for h, _ in pairs], [v for _, v in pairs], total(held_a, held_b))
+        return parts(held_a, held_b)
 
     def _condensation(self, dx, v, du):
-        """The static-condensation term :math:`E_{w\\alpha}[v]\\, E_{\\alpha w}[\\delta w] /
-        E_{\\alpha\\alpha}` of the tangent at the held parameter (a bilinear form)."""
+        """The static-condensation term :math:`E_{wp}[v]^T E_{pp}^{-1} E_{pw}[\\delta w]` of
+        the tangent at the held parameters :math:`p` (:math:`\\alpha`, or
+        :math:`(\\alpha, \\beta)`; a bilinear form)."""
         held, _, E = self._held
         one = ufl.as_ufl(1.0)
-        E_a = ufl.derivative(E, held, one)
-        E_aa = ufl.derivative(E_a, held, one)
         w = self.space.w
-        return ufl.derivative(E_a, w, v) * ufl.derivative(E_a, w, du) / E_aa * dx
+        E_p = [ufl.derivative(E, h, one) for h in held]
+        if len(held) == 1:
+            E_aa = ufl.derivative(E_p[0], held[0], one)
+            return ufl.derivative(E_p[0], w, v) * ufl.derivative(E_p[0], w, du) / E_aa * dx
+        M = [[ufl.derivative(E_p[i], held[j], one) for j in range(2)] for i in range(2)]
+        det = M[0][0] * M[1][1] - M[0][1] * M[1][0]
+        Minv = [[M[1][1] / det, -M[0][1] / det], [-M[1][0] / det, M[0][0] / det]]
+        gv = [ufl.derivative(e, w, v) for e in E_p]
+        gu = [ufl.derivative(e, w, du) for e in E_p]
+        return sum(gv[i] * Minv[i][j] * gu[j] for i in range(2) for j in range(2)) * dx
 
     def _release(self, f):
-        """``f`` with the held thickness parameter replaced by the condensed UFL alpha."""
-        held, alpha, _ = self._held
-        return ufl.replace(f, {held: alpha})
+        """``f`` with the held thickness parameters replaced by the condensed UFL ones."""
+        held, values, _ = self._held
+        return ufl.replace(f, dict(zip(held, values, strict=True)))
 
     @property
     def energy_forms(self) -> dict:

@@ -91,7 +91,7 @@ def deformation_gradient(r0, d, z):
                           for i in range(3)])
 
 
-THICKNESS_STRAINS = ("linear", "constant")
+THICKNESS_STRAINS = ("enhanced", "linear", "constant")
 """Through-thickness models of the plate's transverse normal strain (``plate.thickness_strain``):
 'linear' = the enhanced gradient of :func:`enhanced_deformation_gradient`, the thickness
 parameter condensed pointwise (``material.condensed_thickness_parameter``); 'constant' =

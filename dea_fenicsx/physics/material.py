@@ -131,3 +131,30 @@ def condensed_thickness_parameter(energy, iterations: int = THICKNESS_STRAIN_ITE
         g = ufl.diff(energy(av), av)
         alpha = alpha - g / ufl.diff(g, av)
     return alpha
+
+
+MEAN_THICKNESS_ITERATIONS = 4
+"""Newton iterations of :func:`condensed_thickness_parameters` (and of beta alone),
+unrolled in UFL.  The constant-in-z parameter beta starts from the pointwise misfit of the
+director's thickness stretch (up to a few per cent at high fields) against a stiffness of
+the order of the bulk modulus, so it needs one step more than alpha: measured on the
+planar DEA at kappa/mu = 1e5, 11.5 kV (4 x 4), the stationarity residual left is
+4e-7 mu H after 3 steps and at round-off after 4 (docs/model.md)."""
+
+
+def condensed_thickness_parameters(energy, iterations: int = MEAN_THICKNESS_ITERATIONS):
+    """The two enhanced thickness-strain parameters :math:`(\\alpha, \\beta)` condensed at
+    a point, as UFL expressions: ``energy(alpha, beta)`` is the thickness-integrated
+    density at the thickness stretch :math:`t(z) = 1 + \\beta + z\\alpha`; Newton steps
+    :math:`p_{k+1} = p_k - E_{pp}^{-1} E_p` from :math:`p_0 = 0`, unrolled (the 2 x 2
+    Hessian inverted in closed form).  See :func:`condensed_thickness_parameter`."""
+    alpha, beta = 0.0, 0.0
+    for _ in range(iterations):
+        av, bv = ufl.variable(ufl.as_ufl(alpha)), ufl.variable(ufl.as_ufl(beta))
+        E = energy(av, bv)
+        Ea, Eb = ufl.diff(E, av), ufl.diff(E, bv)
+        Eaa, Eab, Ebb = ufl.diff(Ea, av), ufl.diff(Ea, bv), ufl.diff(Eb, bv)
+        det = Eaa * Ebb - Eab * Eab
+        alpha = alpha - (Ebb * Ea - Eab * Eb) / det
+        beta = beta - (Eaa * Eb - Eab * Ea) / det
+    return alpha, beta

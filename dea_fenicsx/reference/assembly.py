@@ -55,11 +55,13 @@ class ReferenceProblem:
         must be consecutive vertices of one cell), acting on r0; integrated
         with n_gauss Gauss-Legendre points along the edge.
     dirichlet : sequence of (node, field 0..3, comp 0..2, value).
-    thickness_strain : "linear" (default): the enhanced gradient F(z; alpha) = F(z)
-        diag(1, 1, 1 + z alpha), alpha condensed at each in-plane Gauss point by a local
-        Newton iteration (:func:`elements.condense_thickness_parameter`), the element force
-        and tangent those of the condensed energy (K_qq - K_qa K_aa^-1 K_aq);
-        "constant": F(z) (alpha = 0).  With n_gauss_z = 1 (z = 0) both are the same.
+    thickness_strain : "enhanced" (default): the enhanced gradient F(z; alpha, beta) =
+        F(z) diag(1, 1, 1 + beta + z alpha), alpha and beta condensed at each in-plane
+        Gauss point by a local Newton iteration (:func:`elements.condense_thickness_parameter`)
+        with the stabilization mu beta^2 / 2 per unit volume added to the energy, the element
+        force and tangent those of the condensed energy (K_qq - K_qp K_pp^-1 K_pq);
+        "linear": beta = 0 (alpha only); "constant": F(z) (alpha = beta = 0).  With
+        n_gauss_z = 1 (z = 0) "linear" is "constant" (and "enhanced" keeps beta).
     """
 
     points: Any
@@ -80,7 +82,7 @@ class ReferenceProblem:
     point_forces: Sequence = ()
     edge_tractions: Sequence = ()
     dirichlet: Sequence = ()
-    thickness_strain: str = "linear"
+    thickness_strain: str = "enhanced"
     _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self):
@@ -92,13 +94,20 @@ class ReferenceProblem:
             raise ValueError("cells must have shape (M, 4)")
         if self.law not in ("logJ", "penalty"):
             raise ValueError(f"unknown law {self.law!r}")
-        if self.thickness_strain not in ("linear", "constant"):
+        if self.thickness_strain not in ("enhanced", "linear", "constant"):
             raise ValueError(f"unknown thickness strain {self.thickness_strain!r}")
 
     @property
     def enhanced(self) -> bool:
-        """True if the thickness parameter alpha is condensed (linear strain, > 1 point)."""
-        return self.thickness_strain == "linear" and int(self.n_gauss_z) > 1
+        """True if thickness parameters are condensed: 'enhanced', or 'linear' with more
+        than one point through the thickness."""
+        return self.thickness_strain == "enhanced" or (self.thickness_strain == "linear"
+                                                       and int(self.n_gauss_z) > 1)
+
+    @property
+    def mean_enhanced(self) -> bool:
+        """True if the constant-in-z thickness parameter beta is condensed too."""
+        return self.thickness_strain == "enhanced"
 
     @property
     def num_nodes(self) -> int:
@@ -200,9 +209,9 @@ def _cell_response(problem, geom, h, cells_idx, qe, load_factor, order=2):
 
 
 def _thickness_condensation(problem, geom, h, W, F, efield):
-    """Condense alpha at the (m, G) in-plane points of the cells (F the (m, G*Z, 3, 3)
-    gradients at alpha = 0): returns alpha (m, G), t (m, G*Z), psi, P, A (at the
-    enhanced F) and E_aa (m, G)."""
+    """Condense the thickness parameters p at the (m, G) in-plane points of the cells (F
+    the (m, G*Z, 3, 3) gradients at p = 0): returns p (m, G, n), t (m, G*Z), psi, P, A (at
+    the enhanced F) and E_pp (m, G, n, n)."""
     m, G, Z = F.shape[0], geom["G"], geom["Z"]
 
     def response(Fe):
@@ -210,25 +219,30 @@ def _thickness_condensation(problem, geom, h, W, F, efield):
                                  kappa=problem.kappa, eps=problem.eps, efield=efield,
                                  indicator=h.reshape(m, G, Z), order=2)
 
-    alpha, t, psi, P, A, Eaa = condense_thickness_parameter(
-        F.reshape(m, G, Z, 3, 3), geom["z"], W.reshape(m, G, Z), response)
+    p, t, psi, P, A, Epp = condense_thickness_parameter(
+        F.reshape(m, G, Z, 3, 3), geom["z"], W.reshape(m, G, Z), response,
+        mean=problem.mean_enhanced, stab=problem.mu, linear=int(problem.n_gauss_z) > 1)
     Q = G * Z
-    return (alpha, t.reshape(m, Q), psi.reshape(m, Q), P.reshape(m, Q, 3, 3),
-            A.reshape(m, Q, 3, 3, 3, 3), Eaa)
+    return (p, t.reshape(m, Q), psi.reshape(m, Q), P.reshape(m, Q, 3, 3),
+            A.reshape(m, Q, 3, 3, 3, 3), Epp)
 
 
 def _enhanced_cell_response(problem, geom, h, B, W, F, efield, order):
     """:func:`_cell_response` of the condensed enhanced energy.  With Bt = B with its
-    director column scaled by t (F(z; alpha)_{iJ} = sum_A e_{Ai} Bt_{AJ}) and D_A = B_{A2}:
-        force_{Ai} = sum W P_{iJ} Bt_{AJ}               (E_a = 0 at the root)
+    director column scaled by t (F(z; p)_{iJ} = sum_A e_{Ai} Bt_{AJ}), D_A = B_{A2} and
+    c_alpha = z, c_beta = 1:
+        energy     = sum W (psi + mu beta^2 / 2)         (beta: 'enhanced' only)
+        force_{Ai} = sum W P_{iJ} Bt_{AJ}                (E_p = 0 at the root)
         K_qq       = sum W Bt_{AJ} A_{iJkL} Bt_{BL}
-        K_qa[Ai]   = sum_z W z (d_k A_{k2iJ} Bt_{AJ} + P_{i2} D_A)
-        K          = K_qq - sum_g K_qa K_qa^T / E_aa."""
+        K_qj[Ai]   = sum_z W c_j (d_k A_{k2iJ} Bt_{AJ} + P_{i2} D_A)
+        K          = K_qq - sum_g K_qp E_pp^-1 K_pq."""
     m, G, Z = F.shape[0], geom["G"], geom["Z"]
-    _, t, psi, P, A, Eaa = _thickness_condensation(problem, geom, h, W, F, efield)
+    p, t, psi, P, A, Epp = _thickness_condensation(problem, geom, h, W, F, efield)
     Bt = B.copy()
     Bt[..., 2] *= t[..., None]
     energy = np.einsum("cq,cq->c", W, psi)
+    if problem.mean_enhanced:
+        energy += problem.mu / 2 * np.einsum("cgz,cg->c", W.reshape(m, G, Z), p[..., -1] ** 2)
     force = np.einsum("cq,cqiJ,cqAJ->cAi", W, P, Bt).reshape(-1, 48)
     if order < 2:
         return energy, force, None
@@ -236,12 +250,14 @@ def _enhanced_cell_response(problem, geom, h, B, W, F, efield, order):
     tmp = np.einsum("cqAJ,cqiJkL->cqAikL", WB, A, optimize=True)
     K = np.einsum("cqAikL,cqBL->cAiBk", tmp, Bt, optimize=True).reshape(-1, 48, 48)
     d = F[..., :, 2]
-    Wz = W * np.tile(geom["z"], G)[None, :]
     dA = np.einsum("cqk,cqkiJ->cqiJ", d, A[:, :, :, 2, :, :])
-    kqa = (np.einsum("cqiJ,cqAJ->cqAi", dA, Bt)
-           + np.einsum("cqi,cqA->cqAi", P[..., :, 2], B[..., 2])) * Wz[..., None, None]
-    kqa = kqa.reshape(m, G, Z, 48).sum(axis=2)
-    K -= np.einsum("cga,cgb,cg->cab", kqa, kqa, 1.0 / Eaa)
+    kq = (np.einsum("cqiJ,cqAJ->cqAi", dA, Bt)
+          + np.einsum("cqi,cqA->cqAi", P[..., :, 2], B[..., 2])) * W[..., None, None]
+    kq = kq.reshape(m, G, Z, 48)
+    z = geom["z"]
+    c = np.stack(([z] if Z > 1 else []) + ([np.ones_like(z)] if problem.mean_enhanced else []))
+    kqp = np.einsum("cgza,jz->cgja", kq, c)                 # (m, G, n, 48)
+    K -= np.einsum("cgja,cgjl,cglb->cab", kqp, np.linalg.inv(Epp), kqp)
     return energy, force, K
 
 

@@ -246,46 +246,62 @@ def material_response(F, *, law, mu, lam=0.0, kappa=0.0, eps=0.0,
 # ---------------------------------------------------------------------------
 THICKNESS_TOL = 1e-13
 """Local Newton of :func:`condense_thickness_parameter` stops once the strain increment
-:math:`\\max_z |z\\,\\delta\\alpha|` is below this (it converges quadratically, so the
-stationarity left is ~ its square); the response is then evaluated at the last iterate."""
+:math:`\\max_z |\\delta\\beta + z\\,\\delta\\alpha|` is below this (it converges quadratically,
+so the stationarity left is ~ its square); the response is then evaluated at the last
+iterate."""
 
 
-def condense_thickness_parameter(F0, z, W, response, max_iter=50):
-    r"""The enhanced thickness-strain parameter alpha at each in-plane point, by a local
-    Newton iteration to full convergence, and the material response there.
+def condense_thickness_parameter(F0, z, W, response, mean=False, stab=0.0, linear=True,
+                                 max_iter=50):
+    r"""The enhanced thickness-strain parameters at each in-plane point, by a local Newton
+    iteration to full convergence, and the material response there.
 
-    F(z; alpha) = F0(z) diag(1, 1, t), t = 1 + z alpha (the director column scaled), and
-    alpha makes E(alpha) = sum_z W_z Psi(F(z; alpha)) stationary:
-        E_a  = sum_z W_z z P_{i2} d_i                     (d = F0 e_3, the director)
-        E_aa = sum_z W_z z^2 d_i A_{i2k2} d_k
-    (dF_{iJ}/dalpha = z d_i delta_{J2}).
+    F(z; p) = F0(z) diag(1, 1, t) (the director column scaled) with t = 1 + z alpha
+    (``mean`` False: p = (alpha,)) or t = 1 + beta + z alpha (``mean`` True: p = (alpha,
+    beta), the energy plus the stabilization stab beta^2 / 2 per unit volume; ``linear``
+    False: p = (beta,), t = 1 + beta, for a single point z = 0 where alpha does nothing).  With
+    c_alpha = z, c_beta = 1 (dt/dp_j) and d = F0 e_3 the director, p makes
+    E(p) = sum_z W_z [Psi(F(z; p)) + stab beta^2 / 2] stationary:
+        E_j  = sum_z W_z c_j P_{i2} d_i        (+ stab beta sum_z W_z for j = beta)
+        E_jl = sum_z W_z c_j c_l d_i A_{i2k2} d_k   (+ stab sum_z W_z for j = l = beta)
+    (dF_{iJ}/dp_j = c_j d_i delta_{J2}, t is linear in p).
 
     Parameters: F0 (..., Z, 3, 3); z (Z,); W (..., Z) weights; ``response(F)`` returns
     (psi, P, A) of :func:`material_response` (order 2).
 
-    Returns (alpha (...), t (..., Z), psi, P, A, E_aa (...)) at the converged alpha; NaN
-    everywhere if the iteration does not converge in ``max_iter`` steps or meets a
-    non-finite state (which the callers treat as an inadmissible state).
+    Returns (p (..., n), t (..., Z), psi, P, A, E_pp (..., n, n)) at the converged p
+    (n = 1 or 2; psi without the stabilization); NaN everywhere if the iteration does not
+    converge in ``max_iter`` steps or meets a non-finite state (which the callers treat as
+    an inadmissible state).
     """
     z = np.asarray(z, dtype=float)
     d = F0[..., :, 2]
-    zmax = float(np.max(np.abs(z)))
-    alpha = np.zeros(F0.shape[:-3])
+    c = np.stack(([z] if linear else []) + ([np.ones_like(z)] if mean else []))  # dt/dp_j
+    n, jb = len(c), len(c) - 1                                # jb: the index of beta
+    p = np.zeros(F0.shape[:-3] + (n,))
+    Wsum = W.sum(axis=-1)
     done = False
     for _ in range(max_iter + 1):
-        t = 1.0 + z * alpha[..., None]
+        t = 1.0 + np.einsum("...j,jz->...z", p, c)
         F = F0.copy()
         F[..., :, 2] *= t[..., None]
         psi, P, A = response(F)
-        Eaa = np.einsum("...z,z,...zi,...zik,...zk->...", W, z * z, d, A[..., :, 2, :, 2], d)
+        dAd = np.einsum("...zi,...zik,...zk->...z", d, A[..., :, 2, :, 2], d)
+        Epp = np.einsum("...z,jz,lz,...z->...jl", W, c, c, dAd)
+        if mean:
+            Epp[..., jb, jb] += stab * Wsum
         if done:
-            return alpha, t, psi, P, A, Eaa
-        Ea = np.einsum("...z,z,...zi,...zi->...", W, z, P[..., :, 2], d)
-        step = Ea / Eaa
-        alpha = alpha - step
+            return p, t, psi, P, A, Epp
+        Ep = np.einsum("...z,jz,...zi,...zi->...j", W, c, P[..., :, 2], d)
+        if mean:
+            Ep[..., jb] += stab * p[..., jb] * Wsum
+        with np.errstate(all="ignore"):
+            step = np.linalg.solve(Epp, Ep[..., None])[..., 0] if n == 2 else Ep / Epp[..., 0]
+        p = p - step
         if not np.all(np.isfinite(step)):
             break
-        done = bool(np.max(np.abs(step), initial=0.0) * zmax <= THICKNESS_TOL)
-    nan = np.full_like(alpha, np.nan)
+        dt = np.abs(np.einsum("...j,jz->...z", step, c))
+        done = bool(np.max(dt, initial=0.0) <= THICKNESS_TOL)
+    nan = np.full_like(p, np.nan)
     return nan, np.full(t.shape, np.nan), np.full(psi.shape, np.nan), \
-        np.full(P.shape, np.nan), np.full(A.shape, np.nan), nan
+        np.full(P.shape, np.nan), np.full(A.shape, np.nan), np.full(Epp.shape, np.nan)

@@ -290,14 +290,25 @@ def energies(setup: _Setup, q: np.ndarray) -> dict[str, float]:
     q = np.asarray(q, dtype=float).reshape(-1)
     qe = q[geom["dofs"]].reshape(len(setup.cells), 16, 3)
     F = np.einsum("cAi,cqAJ->cqiJ", qe, geom["B"])
+    efield = np.array([0.0, 0.0, pb.voltage / pb.H])
+    stab = 0.0
+    if pb.enhanced:  # the condensed thickness parameters: F(z; p), and mu beta^2 / 2
+        from dea_fenicsx.reference.assembly import _thickness_condensation
+
+        p, t = _thickness_condensation(pb, geom, h, geom["W"], F, efield)[:2]
+        F = F.copy()
+        F[..., :, 2] *= t[..., None]
+        if pb.mean_enhanced:
+            Z = geom["Z"]
+            stab = pb.mu / 2 * float(np.sum(geom["W"].reshape(p.shape[0], -1, Z)
+                                            * p[..., -1:] ** 2))
     psi_m, _ = rs.material_response(F, law=pb.law, mu=pb.mu, lam=pb.lam, kappa=pb.kappa,
                                     order=1)
-    efield = np.array([0.0, 0.0, pb.voltage / pb.H])
     # with all moduli zero the density is the electric enthalpy alone (W_m = 0 exactly)
     psi_e, _ = rs.material_response(F, law=pb.law, mu=0.0, lam=0.0, kappa=0.0, eps=pb.eps,
                                     efield=efield, indicator=h, order=1)
     W = geom["W"]
-    elastic = float(np.sum(W * psi_m))
+    elastic = float(np.sum(W * psi_m)) + stab
     electric = float(np.sum(W * psi_e)) if pb.eps != 0.0 and pb.voltage != 0.0 else 0.0
     fext = rs.external_force(pb, 1.0)
     external = 0.0 - float(fext @ (q - setup.q0))
