@@ -136,9 +136,12 @@ def newton(pb: rs.ReferenceProblem, q: np.ndarray, d_idx: np.ndarray, d_new: np.
     The first correction is the consistent predictor K_ff dq_f = -(R_f + K_fd dq_d) (it
     also applies the Dirichlet increment); R0 is the norm of its right-hand side.  The
     iteration stops when ||R_f|| <= max(rtol R0, atol), or -- at round-off -- when the
-    correction is below ``stol`` ||q|| (PETSc SNES's step test) while ||R_f|| <=
-    max(1e-6 R0, floor), ``floor`` an estimate of the round-off level of the internal
-    force.  With atol = 0 (the default here) the state is thus converged to round-off.
+    correction is below ``stol`` ||q|| (PETSc SNES's step test) or the residual no longer
+    halves while ||R_f|| <= max(1e-6 R0, floor), ``floor`` an estimate of the round-off
+    level of the internal force.  (The stagnation test matters for the 'enhanced' plate
+    at large bulk ratios: its director length is only mu-stiff, so the bulk-size
+    round-off of the residual moves the correction by more than ``stol`` ||q||.)
+    With atol = 0 (the default here) the state is thus converged to round-off.
     A correction leading to a non-finite state is halved (up to 12 times).
     Returns (converged, q, iterations); q is the input state if not converged.  With
     ``return_tangent``: (converged, q, iterations, K_ff at q -- the converged state -- or
@@ -160,9 +163,12 @@ def newton(pb: rs.ReferenceProblem, q: np.ndarray, d_idx: np.ndarray, d_new: np.
     if R0 <= atol and not np.any(dq_d):
         return out(True, q, 0, Kfree[:, free].tocsc())
 
+    last = [np.inf]
+
     def converged(res, alpha, dq_f, q):
+        stalled, last[0] = res >= 0.5 * last[0], res  # no progress: at round-off
         return res <= max(rtol * R0, atol) or (
-            alpha * np.linalg.norm(dq_f) <= stol * np.linalg.norm(q)
+            (alpha * np.linalg.norm(dq_f) <= stol * np.linalg.norm(q) or stalled)
             and res <= max(1e-6 * R0, floor))
 
     res = rs.newton_backtracking(lambda x: _state(pb, x), q, st, rhs, free,
