@@ -54,7 +54,10 @@ def test_homogeneous_stretch_is_exact(variant, mesh_kind, cell_type):
     space.set_affine(A)
     exact[:] = space.q.x.array
     space.set_affine(np.eye(3))
-    solver = newton.NewtonSolver(m, bdofs)
+    # to round-off: the default atol (1e-13 of the bulk-scaled force) leaves ~1e-12 in the
+    # director length, which the 'enhanced' thickness strain makes only mu-stiff
+    opts = newton.NewtonOptions(rtol=1e-16, atol=1e-14 * max(MU, LAM) * 0.01)
+    solver = newton.NewtonSolver(m, bdofs, opts)
     solver.set_bc_values(exact[solver.bc_local])
     # start from the exact state plus a perturbation (a large jump of the boundary alone
     # would fold the quadratic Lagrange cells next to it)
