@@ -157,7 +157,9 @@ def rssr(n_steps, dt=None):
         raw["dynamics"]["dt"] = dt
     raw["dynamics"]["t_end"] = raw["dynamics"]["t_start"] + n_steps * raw["dynamics"]["dt"]
     raw["esl"].update(steps=[n_steps], values=[1.0])
-    raw["solver"]["atol"] = 3e-11
+    # 3e-12 N: with the 'enhanced' thickness strain the director length is only mu-stiff,
+    # and 3e-11 left the second-order remainders at a noise of 1e-10 .. 1e-9
+    raw["solver"]["atol"] = 3e-12
     raw["output"] = {"figures": [], "fields": False}
     opt = optimizer.Optimizer(problem.build(scene.validate(raw)))
     G = dynamic_gradient.DynamicGradient(opt)
@@ -206,8 +208,8 @@ def test_taylor_mechanism_two_steps():
     :func:`mechanism_taylor`): remainder rate 2 and the central difference to 1e-4
     (measured 1e-5 to 2e-5)."""
     # eps from 0.008 down: above 0.01 the designs' steps cut differently; at 0.002 the
-    # second remainder (~3e-11, measured 2.95e-11) is at the forward's noise floor (the
-    # static solves' atol 3e-11 over the initial state's 1e-8 s^2 difference quotient), so
+    # second remainder (~3e-11) is at the forward's noise floor (the static solves' atol
+    # over the initial state's 1e-8 s^2 difference quotient), so
     # the rate is asserted on the pair above it and the last remainder must still fall
     r0, r2, slope, fd = mechanism_taylor(*rssr(2, dt=0.01), eps=(0.008, 0.004, 0.002))
     rate2 = np.log2(r2[:-1] / r2[1:])
@@ -350,7 +352,9 @@ def test_refine_runs_on_a_mechanism():
     raw["dynamics"].update(dt=0.01, t_end=raw["dynamics"]["t_start"] + 0.02)
     raw["esl"].update(steps=[1, 2], values=[0.5, 1.0], inner_iterations=1, max_outer=1,
                       refine=1)
-    raw["solver"]["atol"] = 3e-11
+    # 3e-12 N: with the 'enhanced' thickness strain the director length is only mu-stiff,
+    # and 3e-11 left the second-order remainders at a noise of 1e-10 .. 1e-9
+    raw["solver"]["atol"] = 3e-12
     raw["output"] = {"figures": [], "fields": False}
     opt, hist = esl.optimize_dynamic(problem.build(scene.validate(raw)))
     rec = hist["refine"]

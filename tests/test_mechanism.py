@@ -83,8 +83,13 @@ def test_dynamic_joints_exact_and_energy_balance():
 
 
 def _esl_setup(newton_kind: str):
+    # atol 1e-11 N (both fixtures: the same dynamic trajectory and ESLs): the default
+    # 2.6e-9 N, 1e-13 of the bulk-scaled force, leaves tolerance-level errors in the
+    # director length, which the default 'enhanced' thickness strain makes only mu-stiff
+    # (the Taylor remainders then fall like h, 2.5e-9 ... 6e-10)
+    solver = {"newton": newton_kind, "atol": 1e-11}
     setup = build(esl={"steps": [1, 2, 3], "weights": "uniform", "values": []},
-                  dynamics={"t_end": 0.16}, solver={"newton": newton_kind})
+                  dynamics={"t_end": 0.16}, solver=solver)
     opt = optimizer.Optimizer(setup)
     opt.set_design(opt.alpha)
     solver, traj, _ = problem.analyse_dynamics(setup, keep_states=True)
