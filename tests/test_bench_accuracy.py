@@ -10,12 +10,15 @@ import bench_accuracy  # noqa: E402
 
 
 def test_solid_agrees_with_the_plate_on_a_coarse_mesh():
-    """Planar DEA on 4x4 elements: the Q2 hexahedral solid (two layers) and the ANCF plate
+    """Planar DEA on 8x8 elements: the Q2 hexahedral solid (two layers) and the ANCF plate
     model the same film with the same energy, so their u_X(O) agree to the plate's
-    modelling and discretisation error (measured 1.7 %; 3 % allowed), and the actuation
-    is of the expected size (0.4 mm: the 80x80 ANCF value is 0.487 mm)."""
-    u_solid, _, n_solid, _ = bench_accuracy.solid_run(4, log=lambda _m: None)
-    u_plate, _, _, _ = bench_accuracy.plate_run(4, {"variant": "ancf"})
-    assert n_solid == 3 * 9 * 9 * 5
-    assert u_plate == pytest.approx(0.417e-3, rel=0.01)
+    modelling and discretisation error (measured 1.0 %, 0.4803 against 0.4852 mm; 3 %
+    allowed), and the actuation is of the expected size (the 80x80 ANCF value is
+    0.487 mm).  (On 4x4 the solid, 0.424 mm, and the plate of thickness_strain = 'linear',
+    0.417 mm, agreed to 1.7 % while both were too stiff; the default 'enhanced' plate
+    gives 0.457 mm there, closer to the converged value: docs/model.md.)"""
+    u_solid, _, n_solid, _ = bench_accuracy.solid_run(8, log=lambda _m: None)
+    u_plate, _, _, _ = bench_accuracy.plate_run(8, {"variant": "ancf"})
+    assert n_solid == 3 * 17 * 17 * 5
+    assert u_plate == pytest.approx(0.485e-3, rel=0.01)
     assert u_solid == pytest.approx(u_plate, rel=0.03)

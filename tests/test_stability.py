@@ -130,17 +130,20 @@ def test_100_steps_stop_at_the_limit_point_like_10_and_20(tmp_path):
     assert V_C * (1 - 2e-5) < v100 <= V_C * (1 + 1e-9), (v100, V_C)
 
     # the last accepted state, in process: det F > 0, the inertia of the start; with a
-    # factorization per Newton iteration ('full') a step jumps onto the inverted film and
-    # is rejected by the acceptance test; the Newton-Krylov steps of 'reuse' (the
-    # default, v100) fail to converge there instead: the same stop either way
-    for kind in ("full", "reuse"):
-        setup, out = solve({**film(100), "solver": {"newton": kind}})
+    # factorization per Newton iteration ('full') a step of the plate of thickness_strain
+    # = 'linear' jumps onto the inverted film and is rejected by the acceptance test; the
+    # Newton-Krylov steps of 'reuse' (the default, v100), and every step of the default
+    # 'enhanced' plate, fail to converge there instead: the same stop either way
+    for kind, strain in (("full", "linear"), ("reuse", "linear"), ("full", "enhanced")):
+        raw = film(100)
+        raw["plate"]["thickness_strain"] = strain
+        setup, out = solve({**raw, "solver": {"newton": kind}})
         last = out.stage_results[-1]
         assert out.status == EMI and abs(last.last_voltage - v100) <= resolution(100)
         assert last.negative_eigenvalues == 0 and last.steps[-1].negative_eigenvalues == 0
         assert last.steps[-1].min_J > 0 and setup.model.min_jacobian() == pytest.approx(
             last.steps[-1].min_J, rel=1e-12)
-        if kind == "full":
+        if (kind, strain) == ("full", "linear"):
             assert last.rejected >= 1  # the jump onto the inverted film, seen and rejected
         assert "limit point" in out.message
 
@@ -222,8 +225,11 @@ def test_acceptance_failure_rule():
     assert "from 0 to 5" in msg and "5.000e-01" in msg
 
 
-def _bare_film(divisions=2):
-    setup = problem.build(scene.validate(film(10, divisions)))
+def _bare_film(divisions=2, thickness_strain=None):
+    raw = film(10, divisions)
+    if thickness_strain is not None:
+        raw["plate"]["thickness_strain"] = thickness_strain
+    setup = problem.build(scene.validate(raw))
     return setup, newton.NewtonSolver(setup.model, setup.bc_dofs)
 
 
@@ -262,8 +268,10 @@ def test_a_large_step_over_the_limit_point_is_rejected():
     """From the stable film at 12 kV one step over the limit point (12446 V) to 14 kV, no
     cuts: Newton converges onto the inverted film (5 negative pivots on this mesh; from
     this start, a step to 14 kV does -- most others diverge); the step is rejected, the
-    state rolled back and the stop is an instability naming the test."""
-    setup, solver = _bare_film()
+    state rolled back and the stop is an instability naming the test.  The plate of
+    thickness_strain = 'linear': with the default 'enhanced' one this Newton solve fails
+    instead of landing on the inverted film (a cut, and the same stop)."""
+    setup, solver = _bare_film(thickness_strain="linear")
     for st in setup.stages[:-1]:
         assert newton.run_stage(solver, st).status == "converged"
     res = newton.run_stage(solver, newton.Stage("voltage", 4, (0.0, 12000.0), (1.0, 1.0)))
