@@ -224,7 +224,15 @@ class PlateModel:
         plate), without differentiating the unrolled iterations (which FFCx turns into
         megabytes of C).  Sets ``thickness_parameter`` (UFL :math:`\\alpha`),
         ``thickness_residual`` (UFL :math:`E_\\alpha(\\alpha)` [N], 0 up to the
-        condensation's error) and the det F of :meth:`min_jacobian`."""
+        condensation's error) and the det F of :meth:`min_jacobian`.
+
+        ``thickness_strain = 'enhanced'``: the same with two held parameters :math:`(A, B)`,
+        :math:`t = 1 + B + z_g A`, the stabilization :math:`H\\mu B^2/2` added to the elastic
+        density, :math:`(\\alpha, \\beta)(w)` of :func:`material.condensed_thickness_parameters`
+        (:math:`\\beta` alone with one thickness point) and the 2 x 2 condensation
+        :math:`E_{wp} E_{pp}^{-1} E_{pw}`; sets also ``mean_thickness_parameter`` and
+        ``mean_thickness_residual`` (:math:`\\beta`, :math:`E_\\beta`; docs/model.md, the mean
+        thickness stretch)."""
         import dolfinx.fem as fem
 
         law, mu, bulk, eps = self.material.law, self._mu, self._bulk, self._eps
