@@ -24,7 +24,8 @@ from dea_fenicsx.solve import newton, problem
 ROOT = Path(__file__).parent.parent
 SCENES = sorted((ROOT / "demos" / "scenes").glob("*.toml"))
 NOT_PLANAR = {"cantilever": "load[0]", "bubble_actuator": "load[0]", "rssr_dynamic": "mechanism",
-              "rssr_optimize": "mechanism", "rssr_optimize_b": "mechanism"}
+              "rssr_optimize": "mechanism", "rssr_optimize_b": "mechanism",
+              "rssr_optimize_connected": "mechanism"}
 sys.path.insert(0, str(Path(__file__).parent))
 from test_equibiaxial import PHI_SCALE, membrane_scene  # noqa: E402
 
@@ -202,6 +203,10 @@ def test_in_plane_forms_of_the_linear_thickness_strain_are_the_constant_ones():
 
     raw = _raw("planar_dea")
     raw["geometry"]["divisions"] = [6, 6]
+    enhanced = problem.build(scene.validate(raw)).model  # the default plate: its own forms
+    assert enhanced.thickness_strain == "enhanced"
+    assert enhanced.residual_forms("in_plane")[1] is enhanced.residual_form
+    raw["plate"]["thickness_strain"] = "linear"
     setup = problem.build(scene.validate(raw))
     space, model = setup.space, setup.model
     assert space.subspace == "in_plane" and model.thickness_strain == "linear"
