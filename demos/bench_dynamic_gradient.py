@@ -76,7 +76,7 @@ def main():
     ap.add_argument("--atol", type=float, default=None,
                     help="--rssr: solver.atol [N] (the scene's default if omitted; 3e-11 "
                          "makes the mechanism's initial acceleration, a second difference of "
-                         "static solves over 1e-4 s, exact enough for its adjoint)")
+                         "static solves over 1e-3 s, exact enough for its adjoint)")
     ap.add_argument("--out", default="out_bench_dynamic_gradient")
     args = ap.parse_args()
     if args.rssr:

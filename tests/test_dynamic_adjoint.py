@@ -166,25 +166,25 @@ def rssr(n_steps, dt=None):
 
 
 def mechanism_taylor(opt, G, d, eps):
-    """Taylor remainders along d, and the central difference at the smallest eps.  Every
-    design must take the same time steps: a step cut (a Newton failure retried with two
-    half steps) changes the discrete map, and the objective jumps (measured: 1e-7 m in
-    u_Z(P) at the scene's second step, where the base design cuts and a design 3e-5 m
-    away does not -- the 0.8 % and 0.5-3 % disagreements once blamed on noise)."""
+    """Taylor remainders along d, and the central differences :math:`(J(a + e d) - J(a -
+    e d))/2e` at every e of ``eps``.  Every design must take the same time steps: a cut
+    step (two half steps instead of one) is another discrete map, and the objective jumps
+    (measured: 1e-7 m in u_Z(P) at the scene's second step, where the base design cut and
+    a design 3e-5 m away did not -- the 0.8 % and 0.5-3 % disagreements once blamed on
+    noise).  A step whose Newton fails is now solved again from the half steps' state
+    (:meth:`mechanism.MechanismDynamic._rescue`), so the step list holds."""
     a0 = opt.alpha.copy()
     ev = G.evaluate(a0)
     slope = float(ev["dJ"] @ d)
-    r0, r2 = [], []
+    r0, r2, fd = [], [], []
     for e in eps:
         evp = G.evaluate(a0 + e * d, weights=ev["weights"], gradient=False)
-        assert evp["steps"] == ev["steps"], "a step cut: the discrete maps differ"
+        evm = G.evaluate(a0 - e * d, weights=ev["weights"], gradient=False)
+        assert evp["steps"] == evm["steps"] == ev["steps"], "a step cut: the maps differ"
         r0.append(abs(evp["J"] - ev["J"]))
         r2.append(abs(evp["J"] - ev["J"] - e * slope))
-    e = eps[-1]
-    Jm = G.evaluate(a0 - e * d, weights=ev["weights"], gradient=False)
-    assert Jm["steps"] == ev["steps"]
-    fd = (evp["J"] - Jm["J"]) / (2 * e)
-    return np.array(r0), np.array(r2), slope, fd
+        fd.append((evp["J"] - evm["J"]) / (2 * e))
+    return np.array(r0), np.array(r2), slope, np.array(fd)
 
 
 def test_taylor_mechanism_one_step():
@@ -198,21 +198,44 @@ def test_taylor_mechanism_one_step():
     rate2 = np.log2(r2[:-1] / r2[1:])
     assert (abs(rate0 - 1) < 0.2).all(), rate0
     assert (rate2 > 1.9).all(), (rate2, r2)
-    assert abs(slope - fd) < 1e-4 * abs(fd), (slope, fd)
+    assert abs(slope - fd[-1]) < 1e-4 * abs(fd[-1]), (slope, fd)
+
+
+def romberg(fd):
+    """:math:`R = (64 D(e/4) - 20 D(e/2) + D(e))/45` of central differences ``fd`` at
+    (e, e/2, e/4): :math:`D(e) = s + c_2e^2 + c_4e^4 + O(e^6)` (J smooth), so R = s +
+    O(e^6); a noise :math:`\\pm\\sigma` of each J enters D(e) as :math:`\\sigma/(\\sqrt2 e)`
+    and R as :math:`\\sigma\\sqrt{64^2\\cdot16 + 20^2\\cdot4 + 1}/(45\\sqrt2\\,e)
+    \\approx 509\\sigma` at e = 0.008."""
+    return (64 * fd[2] - 20 * fd[1] + fd[0]) / 45
 
 
 def test_taylor_mechanism_two_steps():
-    """Two steps of 0.01 s (the scene's 0.02 s cuts the second step of this design, see
-    :func:`mechanism_taylor`): remainder rate 2 and the central difference to 1e-4
-    (measured 1e-5 to 2e-5)."""
-    # eps from 0.008 down: above 0.01 the designs' steps cut differently; at 0.002 the
-    # second remainder (~3e-11, measured 2.95e-11) is at the forward's noise floor (the
-    # static solves' atol 3e-11 over the initial state's 1e-8 s^2 difference quotient), so
-    # the rate is asserted on the pair above it and the last remainder must still fall
+    """Two steps of 0.01 s: remainder rate 2, and the adjoint's directional derivative s
+    against the Romberg extrapolation R of the central differences at e = 0.008, 0.004,
+    0.002 (:func:`romberg`) to 2e-5.
+
+    The bound: the forward's noise (each static solve stops at the residual's round-off
+    floor, ~1e-11 N, and the initial acceleration divides those states' errors by
+    :math:`\\delta^2`) was measured as the rms deviation of J from a quintic fit over 17
+    designs in [-0.008, 0.008]: :math:`\\sigma` = 2.7e-14 m (mechanism.INITIAL_DELTA =
+    1e-3 s; 2.3e-12 m with 1e-4 s, where no difference quotient in the admissible range
+    reaches 1e-4: the old check at e = 0.002 failed by 1.1e-4 on one machine).  So R is
+    within 509 :math:`\\sigma` = 1.4e-11 (3.4e-6 of s) plus its :math:`O(e^6)` term
+    (from the measured :math:`c_2, c_4`: below 1e-6 of s) of the derivative of the smooth
+    map; 2e-5 is 4 times that sum and 5 times below the smallest error the check is meant
+    to catch (1e-4: a gradient 1e-4 off fails, asserted below).  Measured: R - s = 4.7e-6
+    of s (the plain central difference at 0.002: 4.3e-6, at 0.008: 1.3e-4, its e^2 error);
+    a least-squares quintic over the 17 designs: 3e-7."""
     r0, r2, slope, fd = mechanism_taylor(*rssr(2, dt=0.01), eps=(0.008, 0.004, 0.002))
     rate2 = np.log2(r2[:-1] / r2[1:])
-    assert rate2[0] > 1.9 and r2[2] < r2[1], (rate2, r2)
-    assert abs(slope - fd) < 1e-4 * abs(fd), (slope, fd)
+    assert (rate2 > 1.9).all(), (rate2, r2)
+    R = romberg(fd)
+    print(f"two steps: adjoint {slope:.10e}, Romberg {R:.10e} ({(slope - R) / abs(R):.1e}), "
+          f"central differences {fd}, rates {rate2}")
+    assert abs(slope - R) < 2e-5 * abs(R), (slope, R, fd)
+    for wrong in (slope * (1 + 1e-4), slope * (1 - 1e-4)):  # the check can fail
+        assert not abs(wrong - R) < 2e-5 * abs(R)
 
 
 def test_mechanism_step_partials():
@@ -338,6 +361,53 @@ def test_mechanism_step_partials():
     opt.set_design(a0)
     fd = (vals[0] - vals[1]) / 2e-3
     assert abs(-fd - dJ) < 1e-4 * abs(fd), (-fd, dJ)
+
+
+def test_mechanism_failed_step_is_rescued_not_cut(monkeypatch):
+    """A mechanism step whose Newton fails from the rigid predictor is solved again from the
+    end state of two half steps (:meth:`mechanism.MechanismDynamic._rescue`): the step list
+    and the trajectory are those of the run whose Newton converged at once (to the Newton
+    tolerance), so whether a step converges from its first predictor -- which round-off can
+    flip -- no longer changes the discrete map.  Without the rescue the same failure cuts
+    the step, and the state moves by the half steps' time-discretization error."""
+    from dea_fenicsx.solve import dynamic_adjoint, mechanism
+
+    opt, _, _ = rssr(2, dt=0.01)
+    setup = opt.setup
+    t_fail = setup.plan.integrator.t_start + 0.02  # the second step's end
+
+    def run():
+        opt.set_design(opt.alpha)
+        tape = dynamic_adjoint.Tape()
+        _, traj, _ = mechanism.analyse(setup, keep_states=True, tape=tape)
+        steps = [(round(s.t, 12), round(s.h, 12)) for s in tape.steps]
+        return steps, traj.q[-1], traj.extra["theta3"][-1]
+
+    steps0, q0, th0 = run()
+    orig = mechanism._Border._border_solve
+    failed = []
+
+    def fail_once(self, t, max_it=None):
+        """The first dynamic solve of the step ending at t_fail stops after one iteration."""
+        if isinstance(self, mechanism.MechanismDynamic) and abs(t - t_fail) < 1e-12 \
+                and abs(self.h - 0.01) < 1e-12 and not failed:
+            failed.append(t)
+            return orig(self, t, max_it=1)
+        return orig(self, t, max_it)
+
+    monkeypatch.setattr(mechanism._Border, "_border_solve", fail_once)
+    steps1, q1, th1 = run()
+    assert failed, "the injected failure did not happen"
+    assert steps1 == steps0 == [(round(t_fail - 0.02, 12), 0.01), (round(t_fail - 0.01, 12), 0.01)]
+    scale = np.linalg.norm(q0)
+    # measured: 3.5e-14 (the two Newton paths' stopping points)
+    assert np.linalg.norm(q1 - q0) < 1e-11 * scale, np.linalg.norm(q1 - q0) / scale
+    assert abs(th1 - th0) < 1e-12, th1 - th0
+    # the check can fail: the same failure without the rescue is cut (three steps)
+    failed.clear()
+    monkeypatch.setattr(mechanism.MechanismDynamic, "_rescue", lambda self, h, its: (False, its))
+    steps2, q2, _ = run()
+    assert len(steps2) == 3 and np.linalg.norm(q2 - q0) > 1e-5 * scale  # measured 3e-4
 
 
 def test_refine_runs_on_a_mechanism():

@@ -72,6 +72,17 @@ from dea_fenicsx.solve.reuse import forcing
 
 LOG = logging.getLogger(__name__)  # progress at INFO (the CLI shows it, rank 0)
 
+#: The static line search compares total potentials only while the Newton step's predicted
+#: decrease :math:`|R\cdot\Delta|` is at least ``MERIT_FLOOR`` times the magnitude of the
+#: potential's parts (:meth:`MechanismStatic._merit`); below, the residual norm decides.
+#: The assembled potential's round-off was measured at 4e-15 of it (the coarse RSSR's
+#: voltage stages, :math:`|\Pi|` = 7.7e-4 J: converged states differing by 3e-18 J); at
+#: :math:`|R|` = 4e-8 N the converged full step (:math:`|R|` = 1e-11 N) was rejected as
+#: "increasing" the potential by 3e-18 J and the search took quarter steps, four times
+#: over: a Newton path, and its stopping point, decided by round-off.  1e-10 leaves a
+#: factor 400 above that round-off at the smallest trial step (1/32).
+MERIT_FLOOR = 1e-10
+
 
 class _Border:
     """The bordered Newton system of the plate and the rocker angle (see the module
@@ -141,6 +152,7 @@ class _Border:
         self._border_data = None
         self._y2 = None  # the last K_ff^-1 c1 (a kept factorization's initial guess)
         self._lam_theta = 0.0  # the rocker component of the last adjoint
+        self._merit_scale = 0.0  # the magnitude of the merit's parts (MERIT_FLOOR)
 
     # -- joint kinematics -------------------------------------------------------------------
     def _n_owned(self):
@@ -371,6 +383,8 @@ class _Border:
                 # the bordered system is positive definite)
                 slope = -F.dot(y1) - dth * F.dot(y2) + R_th * dth
                 merit_old = self._merit(th) if slope < 0 else None
+                if merit_old is not None and -slope < MERIT_FLOOR * self._merit_scale:
+                    merit_old = None  # the potential's decrease is below its round-off
                 # backtracking: the full Newton step unless it fails to decrease the merit
                 # (the total potential in statics, |R| otherwise); then 1/2, 1/4, ... and at
                 # worst the trial with the smallest |R|
@@ -523,10 +537,13 @@ class MechanismStatic(_Border, newton.NewtonSolver):
     def _merit(self, th) -> float:
         """The total potential of the static problem, :math:`\\Pi(q) - f_x\\cdot q -
         M_x\\theta_3` (its gradient is the bordered residual): the line search's merit."""
-        e = self.model.energies()["total"] - self.extra_moment * th
+        parts = self.model.energies()
+        work = [self.extra_moment * th]
         if self.extra_force is not None:
-            e -= self.extra_force.dot(self.x)
-        return e
+            work.append(self.extra_force.dot(self.x))
+        self._merit_scale = sum(abs(parts[k]) for k in ("elastic", "electric", "external")) \
+            + sum(abs(w) for w in work)
+        return parts["total"] - sum(work)
 
     def solve(self) -> tuple[bool, int, int]:
         """Equilibrium at ``self.time`` from the current state.  If the time changed since
@@ -629,6 +646,8 @@ class MechanismDynamic(_Border, dynamics.GeneralizedAlphaSolver):
         self.theta3 = self.th_n + h * self.w_n + 0.5 * h * h * self.b_n
         self._move_rigidly(self.x, self.t_n, self.th_n, self.t_n + h, self.theta3)
         ok, its = self._border_solve(self.t_n + h)
+        if not ok:  # the same step again, from a sub-stepped predictor (the map unchanged)
+            ok, its = self._rescue(h, its)
         if ok and self.reuse is not None:
             self.reuse.end_problem()
         if ok:
@@ -654,6 +673,46 @@ class MechanismDynamic(_Border, dynamics.GeneralizedAlphaSolver):
         self.theta3 = self.th_n
         self.set_state_to(self.q_n)
         return ok, its
+
+    _rescuing = False  # inside a rescue's sub-steps (which do not rescue themselves)
+
+    def _rescue(self, h: float, its: int) -> tuple[bool, int]:
+        """A step of size ``h`` whose Newton failed from the rigid predictor, solved again
+        from a better one: the end state of two half steps (integrated, not recorded on the
+        tape, then undone).  The step taken is still the full step (the same discrete
+        equations, the same step list): whether Newton converges from the rigid predictor
+        is a property of its path, which round-off can flip (measured: the coarse RSSR
+        set-A's step 0.14 -> 0.16 s converged on one machine and failed after 50 iterations
+        on another, and the cut moved the ESL objective by 1.3 %), not of the step.
+        ``(False, its)`` if the half steps or the full step fail: the caller then cuts
+        (:func:`dynamics.integrate`).  ``its``: the iterations so far, returned plus the
+        rescue's."""
+        if self._rescuing:
+            return False, its
+        snap = self.snapshot()
+        tape, self.tape = self.tape, None
+        self._rescuing, pred = True, None
+        try:
+            for _ in range(2):
+                ok, its_half = self.step(0.5 * h)
+                its += its_half
+                if not ok:
+                    break
+            else:
+                pred = (self.q_n.array.copy(), self.th_n)
+        finally:
+            self._rescuing = False
+            self.restore(snap)
+            self.tape = tape
+        if pred is None:
+            return False, its
+        LOG.debug(f"  step at t = {self.t_n:.6g} s: Newton from the half steps' state")
+        self.h = h
+        self.model.voltage.value = self.program(self.t_n + h)
+        self.x.array[:] = pred[0]
+        self.theta3 = pred[1]
+        ok, its_full = self._border_solve(self.t_n + h)
+        return ok, its + its_full
 
     def snapshot(self):
         return super().snapshot() + ((self.th_n, self.w_n, self.b_n, self.thdd_n,
@@ -720,7 +779,14 @@ def static_solver(setup, options=None) -> MechanismStatic:
 
 #: The time step [s] of the central differences that start a mechanism's dynamics
 #: (:func:`initial_state`); the dynamic adjoint differentiates the same discrete map.
-INITIAL_DELTA = 1e-4
+#: Truncation (:math:`\propto\delta^2`) against the static solves' stopping error (the
+#: residual's round-off floor, ~1e-11 N on the coarse RSSR, :math:`\propto 1/\delta^2` in
+#: :math:`a_0`): measured on the coarse RSSR (12 x 6, atol 3e-11 N), :math:`a_0` at 1e-3 s
+#: differs from its :math:`\delta \to 0` limit by 1.4e-5 (relative), and the two-step
+#: objective's noise over 17 nearby designs is 2.7e-14 m rms at 1e-3 s against 2.3e-12 m
+#: at 1e-4 s (8.95e-5 m objective: 3e-10 against 2.6e-8 of it); the 1e-4 s noise made
+#: central differences of the objective disagree with the exact adjoint by up to 3.5e-4.
+INITIAL_DELTA = 1e-3
 
 
 def initial_state(static: MechanismStatic, program, t0: float, stages,
