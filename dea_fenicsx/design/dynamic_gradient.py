@@ -47,9 +47,12 @@ class DynamicGradient:
     sensitivity forms).  A mechanism's gradient (:class:`dynamic_adjoint.MechanismStepAdjoint`
     and :meth:`_mechanism_initial_term`) is the exact derivative of the converged discrete
     map (Taylor rate 2); the forward's Newton stopping error enters the initial
-    acceleration divided by :math:`\\delta^2`, so an accurate mechanism gradient needs a
-    tight ``solver.atol`` (3e-11 N: central differences to 3e-5; the default: 0.4-3 %),
-    and a step cut between two designs is a jump of the objective (docs/optimization.md)."""
+    acceleration divided by :math:`\\delta^2` (``mechanism.INITIAL_DELTA`` = 1e-3 s: the
+    coarse RSSR's two-step objective scatters by 2.7e-14 m over nearby designs, at the
+    default ``solver.atol`` as at 3e-11 N, and a least-squares slope agrees with the
+    adjoint to 2e-6; with 1e-4 s it scattered by 2.3e-12 m), and a step cut between two
+    designs is a jump of the objective (docs/optimization.md; a failed mechanism step is
+    solved again from two half steps rather than cut)."""
 
     def __init__(self, opt: optimizer.Optimizer):
         setup = opt.setup
