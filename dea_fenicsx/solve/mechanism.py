@@ -72,17 +72,6 @@ from dea_fenicsx.solve.reuse import forcing
 
 LOG = logging.getLogger(__name__)  # progress at INFO (the CLI shows it, rank 0)
 
-#: The static line search compares total potentials only while the Newton step's predicted
-#: decrease :math:`|R\cdot\Delta|` is at least ``MERIT_FLOOR`` times the magnitude of the
-#: potential's parts (:meth:`MechanismStatic._merit`); below, the residual norm decides.
-#: The assembled potential's round-off was measured at 4e-15 of it (the coarse RSSR's
-#: voltage stages, :math:`|\Pi|` = 7.7e-4 J: converged states differing by 3e-18 J); at
-#: :math:`|R|` = 4e-8 N the converged full step (:math:`|R|` = 1e-11 N) was rejected as
-#: "increasing" the potential by 3e-18 J and the search took quarter steps, four times
-#: over: a Newton path, and its stopping point, decided by round-off.  1e-10 leaves a
-#: factor 400 above that round-off at the smallest trial step (1/32).
-MERIT_FLOOR = 1e-10
-
 
 class _Border:
     """The bordered Newton system of the plate and the rocker angle (see the module
@@ -634,46 +623,6 @@ class MechanismDynamic(_Border, dynamics.GeneralizedAlphaSolver):
         return (J3 * self._theta_true_acc(self._theta_acc(th)),
                 J3 * (1 - p.alpha_m) / ((1 - p.alpha_f) * p.beta * self.h ** 2))
 
-    def step(self, h: float) -> tuple[bool, int]:
-        p = self.p
-        self.h = h
-        if self._F_A is None:
-            self._F_A = self.crank_force()
-        self.model.voltage.value = self.program(self.t_n + h)
-        # predictor: the last state carried rigidly with the mechanism (strain-preserving;
-        # the rocker angle by the constant-acceleration rule)
-        self.q_n.copy(self.x)
-        self.theta3 = self.th_n + h * self.w_n + 0.5 * h * h * self.b_n
-        self._move_rigidly(self.x, self.t_n, self.th_n, self.t_n + h, self.theta3)
-        ok, its = self._border_solve(self.t_n + h)
-        if not ok:  # the same step again, from a sub-stepped predictor (the map unchanged)
-            ok, its = self._rescue(h, its)
-        if ok and self.reuse is not None:
-            self.reuse.end_problem()
-        if ok:
-            # work of the driver over the step: the mean of the crank's forces on the plate
-            # at t_n and t_{n+1} (the joint rows of the converged residuals) on the crank
-            # tip's increment, plus the crank's own kinetic energy change -- the discrete
-            # counterpart of int tau dtheta1 that the trapezoidal rule balances
-            m, J1 = self.mech, self.joints.crank_inertia
-            F_A = self._joint_sum(self._vecs[0], self.dofs_A)
-            dA = m.crank_tip(m.crank_angle(self.t_n + h)) - m.crank_tip(m.crank_angle(self.t_n))
-            self.driver_work += float(0.5 * (self._F_A + F_A) @ dA) + 0.5 * J1 * (
-                m.crank_rate(self.t_n + h) ** 2 - m.crank_rate(self.t_n) ** 2)
-            self._F_A = F_A
-            if self.tape is not None:  # the step, with the rocker's state (dynamic_adjoint)
-                self.tape.record_step(self)
-            self._advance()
-            b = self._theta_acc(self.theta3)
-            self.w_n += h * ((1 - p.gamma) * self.b_n + p.gamma * b)
-            self.thdd_n = self._theta_true_acc(b)
-            self.th_n, self.b_n = self.theta3, b
-            self.t_n += h
-        self.time = self.t_n
-        self.theta3 = self.th_n
-        self.set_state_to(self.q_n)
-        return ok, its
-
     _rescuing = False  # inside a rescue's sub-steps (which do not rescue themselves)
 
     def _rescue(self, h: float, its: int) -> tuple[bool, int]:
@@ -713,6 +662,46 @@ class MechanismDynamic(_Border, dynamics.GeneralizedAlphaSolver):
         self.theta3 = pred[1]
         ok, its_full = self._border_solve(self.t_n + h)
         return ok, its + its_full
+
+    def step(self, h: float) -> tuple[bool, int]:
+        p = self.p
+        self.h = h
+        if self._F_A is None:
+            self._F_A = self.crank_force()
+        self.model.voltage.value = self.program(self.t_n + h)
+        # predictor: the last state carried rigidly with the mechanism (strain-preserving;
+        # the rocker angle by the constant-acceleration rule)
+        self.q_n.copy(self.x)
+        self.theta3 = self.th_n + h * self.w_n + 0.5 * h * h * self.b_n
+        self._move_rigidly(self.x, self.t_n, self.th_n, self.t_n + h, self.theta3)
+        ok, its = self._border_solve(self.t_n + h)
+        if not ok:  # the same step again, from a sub-stepped predictor (the map unchanged)
+            ok, its = self._rescue(h, its)
+        if ok and self.reuse is not None:
+            self.reuse.end_problem()
+        if ok:
+            # work of the driver over the step: the mean of the crank's forces on the plate
+            # at t_n and t_{n+1} (the joint rows of the converged residuals) on the crank
+            # tip's increment, plus the crank's own kinetic energy change -- the discrete
+            # counterpart of int tau dtheta1 that the trapezoidal rule balances
+            m, J1 = self.mech, self.joints.crank_inertia
+            F_A = self._joint_sum(self._vecs[0], self.dofs_A)
+            dA = m.crank_tip(m.crank_angle(self.t_n + h)) - m.crank_tip(m.crank_angle(self.t_n))
+            self.driver_work += float(0.5 * (self._F_A + F_A) @ dA) + 0.5 * J1 * (
+                m.crank_rate(self.t_n + h) ** 2 - m.crank_rate(self.t_n) ** 2)
+            self._F_A = F_A
+            if self.tape is not None:  # the step, with the rocker's state (dynamic_adjoint)
+                self.tape.record_step(self)
+            self._advance()
+            b = self._theta_acc(self.theta3)
+            self.w_n += h * ((1 - p.gamma) * self.b_n + p.gamma * b)
+            self.thdd_n = self._theta_true_acc(b)
+            self.th_n, self.b_n = self.theta3, b
+            self.t_n += h
+        self.time = self.t_n
+        self.theta3 = self.th_n
+        self.set_state_to(self.q_n)
+        return ok, its
 
     def snapshot(self):
         return super().snapshot() + ((self.th_n, self.w_n, self.b_n, self.thdd_n,
@@ -776,6 +765,17 @@ def static_solver(setup, options=None) -> MechanismStatic:
     solver.place(t0, joints.rssr.rocker_angle(joints.rssr.crank_angle(t0)))
     return solver
 
+
+#: The static line search compares total potentials only while the Newton step's predicted
+#: decrease :math:`|R\cdot\Delta|` is at least ``MERIT_FLOOR`` times the magnitude of the
+#: potential's parts (:meth:`MechanismStatic._merit`); below, the residual norm decides.
+#: The assembled potential's round-off was measured at 4e-15 of it (the coarse RSSR's
+#: voltage stages, :math:`|\Pi|` = 7.7e-4 J: converged states differing by 3e-18 J); at
+#: :math:`|R|` = 4e-8 N the converged full step (:math:`|R|` = 1e-11 N) was rejected as
+#: "increasing" the potential by 3e-18 J and the search took quarter steps, four times
+#: over: a Newton path, and its stopping point, decided by round-off.  1e-10 leaves a
+#: factor 400 above that round-off at the smallest trial step (1/32).
+MERIT_FLOOR = 1e-10
 
 #: The time step [s] of the central differences that start a mechanism's dynamics
 #: (:func:`initial_state`); the dynamic adjoint differentiates the same discrete map.
