@@ -388,8 +388,11 @@ def test_stopped_mechanism_run_writes_results_from_the_rigid_linkage(tmp_path):
     t = res["history"]["t"]
     assert 2 <= len(t) < 11 and len(res["history"]["mechanism"]["theta3"]) == len(t)
     assert res["mechanism"]["max_joint_residual"] < 1e-10
+    # elastic displacements from the rigid linkage: millimetres (2.1 mm at the last instant
+    # since a failed time step is solved again from two half steps instead of stopping the
+    # run); the crank's own motion over these 0.3 s is about 50 mm
     for p in res["probes"].values():
-        assert max(abs(u) for u in p["displacement"]) < 2e-3
+        assert max(abs(u) for u in p["displacement"]) < 5e-3
 
 
 def test_esl_optimization_interrupted_and_resumed(tmp_path):

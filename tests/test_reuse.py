@@ -177,8 +177,12 @@ def test_early_refactorization_same_objectives():
     iterations, and the objectives are those of the loop without it to the state
     tolerance (1e-8 relative)."""
     runs = {}
+    raw = coarse_opt("reuse")
+    # the former plate: on this coarse loop its Krylov counts make a factorization fall due
+    # within 20 designs (the enhanced plate's, fewer, do not: the device is then idle)
+    raw["plate"]["thickness_strain"] = "linear"
     for early in (False, True):
-        opt = optimizer.Optimizer(problem.build(scene.validate(coarse_opt("reuse"))))
+        opt = optimizer.Optimizer(problem.build(scene.validate(raw)))
         reuse = opt.states.solver.reuse
         reuse.options.early_refactor = early
         fresh, flag = [], [False]

@@ -42,13 +42,17 @@ def test_the_voltage_stage_starts_from_the_prestretch_acceptance_factorization()
     voltage stage's start state and loads are those of the prestretch's last acceptance
     test) -- and the same inertias and probes as the full Newton, which factorizes at every
     Newton iteration and at every start and accepted state."""
-    _, out, u, negative = _run(_raw(8, 2))
+    # atol 1e-2 of the default (1e-13 max(mu, bulk) H L = 1.8e-10 N): the enhanced plate's
+    # director length is only mu-stiff, so the default leaves ~1e-10 L in the states
+    # (docs/model.md), the size of the agreement asserted below
+    atol = 1.8e-12
+    _, out, u, negative = _run(_raw(8, 2, atol=atol))
     lin = out.linear
     assert lin["mode"] == "reuse"
     assert lin["factorizations"] == 1 + 1 + 2
     assert lin["block_factorizations"] == lin["factorizations"]  # the in-plane subspace
     assert lin["krylov_iterations"] > 0 and lin["flops"] > 0
-    _, full, u_full, negative_full = _run(_raw(8, 2, newton="full"))
+    _, full, u_full, negative_full = _run(_raw(8, 2, newton="full", atol=atol))
     assert full.linear["mode"] == "full"
     assert full.linear["factorizations"] == full.linear["newton_iterations"] + 1 + 1 + 1 + 2
     assert negative == negative_full == [0] * len(negative)

@@ -623,6 +623,11 @@ def run(cell_list: list[Cell], timeout: float = 120.0, log=print,
             log(f"[{i + 1}/{len(cell_list)}] {r.dimension:10s} {r.label:22s} {r.verdict:7s} "
                 f"{r.status:30s} its {r.newton_iterations:4d} cuts {r.cuts:3d} "
                 f"{r.seconds:6.1f} s  {r.reason[:100] if r.verdict == 'FAIL' else r.value}")
+        # a signal that came after the cell's last safe point would be lost at the next
+        # cell's interrupt.install() (which clears the flag): act on it here, between cells
+        signum = interrupt.pending()
+        if signum:
+            raise interrupt.Interrupted(signum)
     return results
 
 

@@ -17,6 +17,7 @@ import numpy as np
 from dea_fenicsx.base.plan import Plan, as_plan, bc_components, plate_mesh
 from dea_fenicsx.base.scene import Scene, SceneError
 from dea_fenicsx.reference import solver as rs
+from dea_fenicsx.reference.assembly import _thickness_condensation
 
 _FIELDS = {"r": 0, "r_x": 1, "r_y": 2, "r_z": 3}
 
@@ -293,8 +294,6 @@ def energies(setup: _Setup, q: np.ndarray) -> dict[str, float]:
     efield = np.array([0.0, 0.0, pb.voltage / pb.H])
     stab = 0.0
     if pb.enhanced:  # the condensed thickness parameters: F(z; p), and mu beta^2 / 2
-        from dea_fenicsx.reference.assembly import _thickness_condensation
-
         p, t = _thickness_condensation(pb, geom, h, geom["W"], F, efield)[:2]
         F = F.copy()
         F[..., :, 2] *= t[..., None]
