@@ -19,8 +19,9 @@ Configurations (each adds to the one before):
   (``solve.dynamics.KEEP_ACROSS_ANALYSES = False``);
 * ``after``: the default: the ESL static problems posed with the dynamic analysis's
   Dirichlet values (before, a plate's first ESL solve fell back to the scene's stages),
-  the solvers and the time steps' kept factorization carried across the outer cycles, the
-  design-independent initial state solved once.
+  the dynamic analysis's solvers carried across the outer cycles and its
+  design-independent initial state solved once; the mechanism's bordered ESL problems
+  factorizing at every Newton iteration.
 
 Run::
 
@@ -100,15 +101,15 @@ def worker(raw: dict, switches: dict) -> dict:
     problem.analyse_dynamics = analyse
     t0 = time.perf_counter()
     setup = problem.build(scene.validate(raw))
-    t1 = time.perf_counter()
+    t1, c1 = time.perf_counter(), time.process_time()
     e0 = events()
     opt, hist = esl.optimize_dynamic(setup)
-    t2 = time.perf_counter()
+    t2, c2 = time.perf_counter(), time.process_time()
     e1 = events()
     h = opt.history
     states = opt.states
     krylov = sum(r.krylov_iterations for r in getattr(states, "_reuses", {}).values())
-    return {"loop": t2 - t1, "build": t1 - t0, "outer": len(hist["outer"]),
+    return {"loop": t2 - t1, "cpu": c2 - c1, "build": t1 - t0, "outer": len(hist["outer"]),
             "dynamic": dyn["t"], "state": sum(h.t_solve), "adjoint": sum(h.t_adjoint),
             "update": sum(h.t_update),
             "fact_dyn": dyn["fact"], "fact_esl": e1["fact"] - e0["fact"] - dyn["fact"],
@@ -168,14 +169,15 @@ def main() -> None:
             res["load"] = 0.5 * (load0 + os.getloadavg()[0])
             rows.append((name, res))
             print(f"  loop {res['loop']:.1f} s", flush=True)
-    head = ("| configuration | loop [s] | dynamic [s] | ESL state [s] | adjoint [s] | "
-            "update [s] | factorizations dyn / ESL | back-solves dyn / ESL | Newton dyn / ESL "
-            "| Krylov dyn / ESL | outer | last J_dyn | load |")
+    head = ("| configuration | loop [s] | loop CPU [s] | dynamic [s] | ESL state [s] | "
+            "adjoint [s] | update [s] | factorizations dyn / ESL | back-solves dyn / ESL | "
+            "Newton dyn / ESL | Krylov dyn / ESL | outer | last J_dyn | load |")
     print()
     print(head)
     print("|" + "---|" * (head.count("|") - 1))
     for name, r in rows:
-        print(f"| {name} | {r['loop']:.1f} | {r['dynamic']:.1f} | {r['state']:.1f} | "
+        print(f"| {name} | {r['loop']:.1f} | {r.get('cpu', float('nan')):.1f} | "
+              f"{r['dynamic']:.1f} | {r['state']:.1f} | "
               f"{r['adjoint']:.1f} | {r['update']:.1f} | {r['fact_dyn']} / {r['fact_esl']} | "
               f"{r['solve_dyn']} / {r['solve_esl']} | {r['newton_dyn']} / {r['newton_esl']} | "
               f"{r['krylov_dyn']} / {r['krylov_esl']} | {r['outer']} | "
@@ -186,7 +188,9 @@ def main() -> None:
         for name, r in rows[1:]:
             dJ = max(abs(a - b) / max(abs(b), 1e-300)
                      for a, b in zip(r["J_dyn"], base["J_dyn"], strict=False))
-            print(f"{name} / {rows[0][0]}: loop {r['loop'] / base['loop']:.2f}x, dynamic "
+            cpu = r.get("cpu", float("nan")) / base.get("cpu", float("nan"))
+            print(f"{name} / {rows[0][0]}: loop {r['loop'] / base['loop']:.2f}x (CPU "
+                  f"{cpu:.2f}x), dynamic "
                   f"{r['dynamic'] / max(base['dynamic'], 1e-9):.2f}x; dynamic objectives "
                   f"max rel. diff {dJ:.1e} over {min(len(r['J_dyn']), len(base['J_dyn']))} "
                   f"cycles")

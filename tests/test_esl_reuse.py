@@ -1,7 +1,7 @@
 """What the ESL loop carries from one outer cycle to the next leaves the answers where a
-fresh start puts them: the dynamic analysis with the solvers, the time steps' kept
-factorization and the design-independent initial state of an earlier analysis (plate
-and mechanism) gives the trajectory of an analysis built anew, to the Newton tolerance;
+fresh start puts them: the dynamic analysis with the solvers and the design-independent
+initial state of an earlier analysis (plate and mechanism) gives the trajectory of an
+analysis built anew, to the Newton tolerance;
 and the ESL static problems, posed with the dynamic analysis's Dirichlet values, start
 at the dynamic state (no Newton iteration, no staged solve)."""
 
@@ -84,11 +84,10 @@ def max_state_difference(a, b) -> float:
 
 
 def test_plate_dynamics_with_kept_solvers_is_the_fresh_analysis():
-    """The second analysis of a setup (another design) with the solvers, the kept
-    factorization and the (voltage-free, design-independent) prestretched state of the
-    first: every output state within 1e-10 of the frame size of the analysis built anew
-    (the Newton tolerance: measured 3e-12 relative), and fewer factorizations (no static
-    stage, no first factorization)."""
+    """The second analysis of a setup (another design) with the solvers and the
+    (voltage-free, design-independent) prestretched state of the first: every output
+    state within 1e-10 of the frame size of the analysis built anew (the Newton
+    tolerance), and fewer factorizations (no static stage)."""
     fresh, f_fresh = analyses(planar(), keep=False)
     kept, f_kept = analyses(planar(), keep=True)
     assert len(kept.t) == len(fresh.t) == 5

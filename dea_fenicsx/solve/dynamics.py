@@ -57,8 +57,8 @@ from dea_fenicsx.solve import newton
 LOG = logging.getLogger(__name__)  # progress at INFO (the CLI shows it, rank 0)
 
 #: Keep a setup's solvers of the dynamic analysis across its analyses (:func:`analyse`,
-#: :func:`mechanism.analyse`; e.g. the outer cycles of the ESL loop): the time steps'
-#: kept factorization carries over to the next analysis, nothing is built again, and a
+#: :func:`mechanism.analyse`; e.g. the outer cycles of the ESL loop): nothing (forms,
+#: matrices, mass matrix, SNES, the kept factorization's objects) is built again, and a
 #: design-independent initial state (no voltage in any static stage) is solved once.
 #: False builds everything anew for every analysis (as before; ``demos/bench_esl.py``).
 KEEP_ACROSS_ANALYSES = True
@@ -656,6 +656,10 @@ def analyse(setup, keep_states: bool = True, tape=None):
     keep["static"] = static
     if rayleigh[1] == 0.0:  # (the damping a_K K_0 is design-dependent: built anew)
         keep["dynamic"] = solver
+    if solver.reuse is not None:
+        # the first step factorizes, as a new solver's does: the analysis repeats a fresh
+        # one's solves (so a resumed ESL loop, whose solvers are new, gives the same answers)
+        solver.reuse.invalidate()
     solver.set_bc_values(static.bc_values)
     solver.set_initial(q0, np.zeros_like(q0), np.zeros_like(q0))
     solver.t_n = t_start

@@ -493,12 +493,27 @@ class MechanismStatic(_Border, newton.NewtonSolver):
     :func:`newton.run_stage` ramps the voltage on it); a failed solve restores the state.
     """
 
+    #: Whether ``solver.newton = 'reuse'`` solves these bordered problems by Newton-Krylov
+    #: with a kept factorization (True) or factorizes at every Newton iteration (False, the
+    #: default).  Measured on one ESL outer cycle of ``rssr_optimize.toml`` (36 x 18, one
+    #: process, ``demos/bench_esl.py``): kept, 1,312 Newton iterations with 36,269 Krylov
+    #: iterations (28 per Newton iteration: each needs two Krylov solves, the border's to
+    #: 1e-10) and 210 factorizations; factorizing, 683 Newton iterations and 693
+    #: factorizations, about 4x less time.  The soft coupler's Newton paths are long (line
+    #: search, 5-20 iterations from a design's warm start) and its tangent changes along
+    #: them faster than a kept factorization can serve.
+    kept_factorization = False
+
     def __init__(self, model, joints: Joints, options=None, bc_dofs=()):
         sets = _Border._joint_dof_sets(model.space, joints)
         newton.NewtonSolver.__init__(self, model, _Border._dirichlet_dofs(sets, bc_dofs),
                                       options, prefix="dea_mech_static_")
         self._init_border(joints, sets)
         self._t_done = None  # time of the last converged solve
+
+    def supports_reuse(self) -> bool:
+        """Only with :attr:`kept_factorization` (then as :meth:`_Border.supports_reuse`)."""
+        return self.kept_factorization and _Border.supports_reuse(self)
 
     def converged_inertia(self) -> int:
         """Negative eigenvalues of the bordered system at the *current* state (the
@@ -806,27 +821,13 @@ def analyse(setup, keep_states: bool = True, tape=None):
     dyn = setup.plan.integrator
     program = dynamics.program_from_scene(setup.plan)
     t0 = dyn.t_start
-    keep = dynamics.kept(setup)  # the solvers of earlier analyses of this setup, or None
-    if keep is None:
-        keep = {}
-    static = keep.get("static")
-    if static is None:
-        static = static_solver(setup)
-    else:  # the rigid placement at t_start, as a new static solver has it
-        static.place(t0, setup.joints.rssr.rocker_angle(setup.joints.rssr.crank_angle(t0)))
+    static = static_solver(setup)
     q0, v0, a0, (th0, w0, b0) = initial_state(static, program, t0, setup.stages)
     params, rayleigh, kv = dynamics.integrator_settings(dyn)
-    solver = keep.get("dynamic")
-    if solver is None:
-        solver = MechanismDynamic(setup.model, setup.joints, params, program, rayleigh,
-                                  setup.newton_options, bc_dofs=setup.bc_dofs,
-                                  kelvin_voigt=kv)
-    keep["static"] = static
-    if rayleigh[1] == 0.0:  # (the damping a_K K_0 is design-dependent: built anew)
-        keep["dynamic"] = solver
+    solver = MechanismDynamic(setup.model, setup.joints, params, program, rayleigh,
+                              setup.newton_options, bc_dofs=setup.bc_dofs, kelvin_voigt=kv)
     solver.set_bc_values(static.bc_values)
     solver.t_n = t0
-    solver.driver_work = 0.0
     solver.set_initial(q0, v0, a0)
     solver.set_initial_rocker(th0, w0, b0)
     solver.tape = tape  # a dynamic_adjoint.Tape recording the steps, or None
