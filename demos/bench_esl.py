@@ -8,7 +8,7 @@ MUMPS numeric factorizations and back-solves of each part, the Newton iterations
 time steps and of the ESL static solves, the Krylov iterations, the outer cycles and the
 last true dynamic objective with its history.
 
-Configurations (each adds to the one before):
+Configurations:
 
 * ``before``: the package of another checkout (``--before PATH``, e.g. the main branch
   before these devices), the same scene;
@@ -94,8 +94,11 @@ def worker(raw: dict, switches: dict) -> dict:
         dyn["solve"] += e1["solve"] - e0["solve"]
         dyn["newton"] += out[1].newton_iterations
         dyn["steps"] += len(out[1].t) - 1
-        r = out[0].reuse
-        dyn["krylov"] = max(dyn["krylov"], 0 if r is None else r.krylov_iterations)
+        r = out[0].reuse  # (a kept solver's count runs on across the analyses)
+        count = 0 if r is None else r.krylov_iterations
+        seen = dyn.setdefault("seen", {})  # id -> (object, count): held, so ids stay unique
+        dyn["krylov"] += count - seen.get(id(r), (r, 0))[1]
+        seen[id(r)] = (r, count)
         return out
 
     problem.analyse_dynamics = analyse
