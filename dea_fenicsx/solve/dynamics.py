@@ -56,11 +56,12 @@ from dea_fenicsx.solve import newton
 
 LOG = logging.getLogger(__name__)  # progress at INFO (the CLI shows it, rank 0)
 
-#: Keep a setup's solvers of the dynamic analysis across its analyses (:func:`analyse`,
-#: :func:`mechanism.analyse`; e.g. the outer cycles of the ESL loop): nothing (forms,
-#: matrices, mass matrix, SNES, the kept factorization's objects) is built again, and a
+#: Keep a plate setup's solvers of the dynamic analysis across its analyses
+#: (:func:`analyse`; e.g. the outer cycles of the ESL loop): nothing (forms, matrices,
+#: mass matrix, SNES, the kept factorization's objects) is built again, and a
 #: design-independent initial state (no voltage in any static stage) is solved once.
 #: False builds everything anew for every analysis (as before; ``demos/bench_esl.py``).
+#: (A mechanism's analysis, :func:`mechanism.analyse`, builds its solvers anew.)
 KEEP_ACROSS_ANALYSES = True
 
 
@@ -569,7 +570,7 @@ def program_from_scene(scene) -> VoltageProgram:
                           tuple(v.table_time), tuple(v.table_value))
 
 
-def initial_stages(solver, stages, program: VoltageProgram, t0: float) -> None:
+def initial_stages(solver, stages, program: VoltageProgram, t0: float) -> int | None:
     """Run a scene's static stages on ``solver`` to the state a dynamic analysis starts
     from at t0: the voltage stage ends at Phi(t0) (and is skipped if that is 0).
     Returns the negative eigenvalues of the tangent at the final state (the last stage's
