@@ -499,8 +499,8 @@ class MechanismStatic(_Border, newton.NewtonSolver):
     #: process, ``demos/bench_esl.py``): kept, 1,312 Newton iterations with 36,269 Krylov
     #: iterations (28 per Newton iteration: each needs two Krylov solves, the border's to
     #: 1e-10) and 210 factorizations; factorizing, 683 Newton iterations and 693
-    #: factorizations, a third of the wall time under similar loads (85 s of CPU time for
-    #: the cycle).  The soft coupler's Newton paths are long (line search, 5-20
+    #: factorizations, 0.26x the wall time side by side (80 s against 306 s for the
+    #: cycle).  The soft coupler's Newton paths are long (line search, 5-20
     #: iterations from a design's warm start) and its tangent changes along them faster
     #: than a kept factorization can serve.
     kept_factorization = False
