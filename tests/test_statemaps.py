@@ -43,6 +43,10 @@ def mechanism_optimizer():
     raw["esl"].update(steps=[1, 2, 3], weights="uniform", values=[])
     raw["dynamics"]["t_end"] = 0.16
     raw["output"] = {"figures": [], "fields": False}
+    # static solves to round-off (as tests/test_mechanism.py): the enhanced plate's director
+    # length is only mu-stiff, so the default atol leaves a noise floor in J above the
+    # Taylor remainders of the smaller steps
+    raw["solver"] = {"atol": 1e-11}
     opt = optimizer.Optimizer(problem.build(scene.validate(raw)))
     opt.set_design(opt.alpha)
     solver, traj, _ = opt.states.analyse_dynamics()
