@@ -519,7 +519,10 @@ def api_taylor() -> dict:
     raw["electrode"]["heaviside_width"] = 6e-3
     raw["output"] = {"figures": [], "fields": False}
     for section, values in {"esl": {"steps": [1, 2, 3], "weights": "uniform", "values": []},
-                            "dynamics": {"t_end": 0.16}}.items():
+                            "dynamics": {"t_end": 0.16},
+                            # static solves to round-off, as the test's fixture (the enhanced
+                            # plate's director length is only mu-stiff)
+                            "solver": {"atol": 1e-11}}.items():
         raw.setdefault(section, {}).update(values)
     setup = api.analysis.build(api.scene.validate(raw))
     opt = api.optimizer.Optimizer(setup)
