@@ -91,6 +91,9 @@ def _esl_setup(newton_kind: str):
     setup = build(esl={"steps": [1, 2, 3], "weights": "uniform", "values": []},
                   dynamics={"t_end": 0.16}, solver=solver)
     opt = optimizer.Optimizer(setup)
+    # the kept factorization of the bordered problems (not the default: see
+    # mechanism.MechanismStatic.kept_factorization) is what the "reuse" setup tests
+    opt.states.solver.kept_factorization = newton_kind == "reuse"
     opt.set_design(opt.alpha)
     solver, traj, _ = problem.analyse_dynamics(setup, keep_states=True)
     cases = esl.equivalent_static_loads(solver, traj, [1, 2, 3])

@@ -487,12 +487,27 @@ class MechanismStatic(_Border, newton.NewtonSolver):
     :func:`newton.run_stage` ramps the voltage on it); a failed solve restores the state.
     """
 
+    #: Whether ``solver.newton = 'reuse'`` solves these bordered problems by Newton-Krylov
+    #: with a kept factorization (True) or factorizes at every Newton iteration (False, the
+    #: default).  Measured on one ESL outer cycle of ``rssr_optimize.toml`` (36 x 18, one
+    #: process, side by side): kept, 1,312 Newton iterations with 36,269 Krylov iterations
+    #: (28 per Newton iteration: each needs two Krylov solves, the border's to 1e-10) and
+    #: 210 factorizations; factorizing, 683 Newton iterations and 693 factorizations, 0.26x
+    #: the wall time (80 s against 306 s for the cycle).  The soft coupler's Newton paths
+    #: are long (line search, 5-20 iterations from a design's warm start) and its tangent
+    #: changes along them faster than a kept factorization can serve.
+    kept_factorization = False
+
     def __init__(self, model, joints: Joints, options=None, bc_dofs=()):
         sets = _Border._joint_dof_sets(model.space, joints)
         newton.NewtonSolver.__init__(self, model, _Border._dirichlet_dofs(sets, bc_dofs),
                                       options, prefix="dea_mech_static_")
         self._init_border(joints, sets)
         self._t_done = None  # time of the last converged solve
+
+    def supports_reuse(self) -> bool:
+        """Only with :attr:`kept_factorization` (then as :meth:`_Border.supports_reuse`)."""
+        return self.kept_factorization and _Border.supports_reuse(self)
 
     def converged_inertia(self) -> int:
         """Negative eigenvalues of the bordered system at the *current* state (the
