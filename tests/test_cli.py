@@ -243,6 +243,10 @@ def test_mechanism_static_mpi_matches_serial(tmp_path):
     raw["electrode"]["heaviside_width"] = 6e-3
     raw["voltage"].update(value=8000.0, steps=2)
     raw["output"] = {"figures": [], "fields": True}
+    # static solves to round-off (as tests/test_mechanism.py): with a factorization per
+    # Newton iteration (the default) the default atol, 2.6e-9 N, leaves ~4e-8 of the
+    # states in the enhanced plate's mu-stiff director length, on either rank count
+    raw["solver"]["atol"] = 1e-11
     sc = _write_scene(tmp_path / "m.toml", raw)
     cli("run", sc, "--out", tmp_path / "serial", code=0)
     mpi_cli("run", sc, "--out", tmp_path / "mpi", code=0)
