@@ -114,11 +114,7 @@ class PlateModel:
         elif self._enhanced:
             W_el, W_es = self._enhanced_energy(r0, d, h_e, e_nom)
         else:
-            W_el, W_es = 0, 0
-            for z, wz in kinematics.thickness_rule(self.H, self.thickness_points):
-                F = kinematics.deformation_gradient(r0, d, z)
-                W_el += wz * material.neo_hookean(F, self._mu, self._bulk, mat.law)
-                W_es += wz * material.electrostatic_enthalpy(F, self._eps, e_nom)
+            W_el, W_es = self._constant_energy(r0, d, e_nom)
             self._detF = lambda z: ufl.det(kinematics.deformation_gradient(r0, d, z))
         md = {"quadrature_degree": self.quadrature_degree}
         dx = ufl.Measure("dx", domain=msh, metadata=md)
@@ -205,6 +201,17 @@ class PlateModel:
         return (self.H * material.neo_hookean_invariants(tr_a + l3 * l3, J, self._mu, self._bulk,
                                                          law),
                 self.H * material.electrostatic_enthalpy_invariants(j * j, J, self._eps, e_nom))
+
+    def _constant_energy(self, r0, d, e_nom):
+        """Elastic and electrostatic densities per reference area of the constant thickness
+        strain, :math:`\\sum_g w_g W_m(F(z_g))` and :math:`\\sum_g w_g \\Omega_e(F(z_g))`
+        (``kinematics.deformation_gradient``, no condensation)."""
+        W_el = W_es = 0
+        for z, wz in kinematics.thickness_rule(self.H, self.thickness_points):
+            F = kinematics.deformation_gradient(r0, d, z)
+            W_el += wz * material.neo_hookean(F, self._mu, self._bulk, self.material.law)
+            W_es += wz * material.electrostatic_enthalpy(F, self._eps, e_nom)
+        return W_el, W_es
 
     def _enhanced_energy(self, r0, d, h_e, e_nom):
         """Elastic and electrostatic densities per reference area of the plate with the
@@ -335,12 +342,7 @@ class PlateModel:
         cached = getattr(self, "_in_plane_residual", None)
         if cached is None:
             r0, d = self.space.fields
-            e_nom = self.voltage / self.H
-            W_el = W_es = 0
-            for z, wz in kinematics.thickness_rule(self.H, self.thickness_points):
-                F = kinematics.deformation_gradient(r0, d, z)
-                W_el += wz * material.neo_hookean(F, self._mu, self._bulk, self.material.law)
-                W_es += wz * material.electrostatic_enthalpy(F, self._eps, e_nom)
+            W_el, W_es = self._constant_energy(r0, d, self.voltage / self.H)
             dx = ufl.Measure("dx", domain=self.space.mesh,
                              metadata={"quadrature_degree": self.quadrature_degree})
             Pi = (W_el + self.indicator * W_es) * dx - self._ext_ufl
