@@ -375,8 +375,9 @@ def test_stopping_test_ignores_the_jumps_of_refits():
 
 
 def test_fast_front_statistics_match_the_direct_formulas():
-    """The matrix-vector |grad phi| and the cached fine-grid evaluation of the front
-    against the (n, N, 2) basis gradient and the evaluation of the active nodes only."""
+    """The matrix-vector |grad phi| and the FFT-convolution values on the refined grid
+    (:meth:`RBFLevelSet.fine_values`) against the (n, N, 2) basis gradient and the
+    direct sum at every refined node, on a square and on an anisotropic knot grid."""
     rbf = rbf20()
     alpha = _two_holes(rbf, steep=3.0)
     pts = np.random.default_rng(3).uniform(-0.02, 0.02, (500, 2))
@@ -385,12 +386,23 @@ def test_fast_front_statistics_match_the_direct_formulas():
     assert np.abs(rbf.gradient_norm(alpha, pts, chunk=1000) - direct).max() < 1e-11 * direct.max()
     slope = np.linalg.norm(np.einsum("kjd,j->kd", rbf.gradient_basis(rbf.knots), alpha), axis=1)
     assert np.abs(rbf.knot_slope(alpha) - slope).max() < 1e-12 * slope.max()
+    skew = levelset.RBFLevelSet((-0.02, -0.01, 0.02, 0.01), (16, 6), 2.1e-3)
+    beta = np.random.default_rng(5).normal(size=len(skew.knots)) * 1e6
+    for ls, coef in ((rbf, alpha), (skew, beta)):
+        scale = np.abs(ls.basis(ls.knots) * coef).sum(1).max()  # the sum's magnitude
+        for r in (1, 2, 4):
+            fx, fy = ls._fine_grid(r)[:2]
+            X, Y = np.meshgrid(fx, fy)
+            exact = ls.basis(np.column_stack([X.ravel(), Y.ravel()])) @ coef
+            fast = ls.fine_values(coef, r)
+            assert fast.shape == (len(fy), len(fx))
+            assert np.abs(fast.ravel() - exact).max() < 1e-14 * scale
+    # the front from the FFT values against marching squares of the direct sums
     for r in (2, 4):
-        cached = rbf.front(alpha, r)
-        fx, fy, basis = rbf._fine_grid(r)
-        assert basis is not None
-        rbf._fine[r] = (fx, fy, None)  # the path of large grids: active nodes only
-        direct_front = rbf.front(alpha, r)
-        rbf._fine[r] = (fx, fy, basis)
-        assert len(cached) > 20 and abs(len(cached) - len(direct_front)) <= 4
-        assert distance.contour_distance(cached, direct_front) < 1e-12 * H
+        fx, fy = rbf._fine_grid(r)[:2]
+        X, Y = np.meshgrid(fx, fy)
+        vals = (rbf.basis(np.column_stack([X.ravel(), Y.ravel()])) @ alpha).reshape(X.shape)
+        direct_front = distance.marching_squares(fx, fy, vals)
+        fast_front = rbf.front(alpha, r)
+        assert len(fast_front) > 20 and abs(len(fast_front) - len(direct_front)) <= 4
+        assert distance.contour_distance(fast_front, direct_front) < 1e-12 * H

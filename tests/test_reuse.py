@@ -185,6 +185,9 @@ def test_early_refactorization_same_objectives():
         opt = optimizer.Optimizer(problem.build(scene.validate(raw)))
         reuse = opt.states.solver.reuse
         reuse.options.early_refactor = early
+        # the adjoints to 1e-8 (the default 1e-6 leaves the gradient 1e-6 off, and the two
+        # loops' designs would differ by that, not by what the device changes)
+        reuse.options.adjoint_rtol = 1e-8
         fresh, flag = [], [False]
         due, adjoint = reuse.refactor_if_due, reuse.adjoint
 

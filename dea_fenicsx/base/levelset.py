@@ -188,10 +188,7 @@ class RBFLevelSet:
         (:math:`\\varphi > 0` on the electrode; :math:`V_n > 0` grows it) collocated at the
         knots (method of lines).
         """
-        if not hasattr(self, "_dG"):
-            self._dG = self.gradient_basis(self.knots)
-        grad = np.einsum("kjd,j->kd", self._dG, alpha)
-        return self.solve_collocation(vn_at_knots * np.linalg.norm(grad, axis=1))
+        return self.solve_collocation(vn_at_knots * self.knot_slope(alpha))
 
     # -- the front and the re-initialization (a bounded level set) ---------------------
     def values(self, alpha: np.ndarray, points: np.ndarray, chunk: int = 4_000_000) -> np.ndarray:
@@ -232,9 +229,10 @@ class RBFLevelSet:
         return np.hypot(gx @ alpha, gy @ alpha)
 
     def _fine_grid(self, refine: int):
-        """The knot grid refined ``refine`` times: its lines (fx, fy) and, if it has at
-        most 4e6 entries, the basis at all its nodes (kept: one matrix-vector product
-        per evaluation of the level set there)."""
+        """The knot grid refined ``refine`` times: its lines (fx, fy), the FFT size and
+        the real FFT of the kernel table of :meth:`fine_values` (kept per ``refine``)."""
+        import scipy.fft as sfft
+
         cache = self.__dict__.setdefault("_fine", {})
         if refine not in cache:
             gx, gy = self.grid
@@ -243,18 +241,47 @@ class RBFLevelSet:
                                  for i in range(len(gx) - 1)] + [gx[-1:]])
             fy = np.concatenate([np.linspace(gy[j], gy[j + 1], r + 1)[:-1]
                                  for j in range(len(gy) - 1)] + [gy[-1:]])
-            basis = None
-            if len(fx) * len(fy) * len(self.knots) <= 4_000_000:
-                X, Y = np.meshgrid(fx, fy)
-                basis = self.basis(np.column_stack([X.ravel(), Y.ravel()]))
-            cache[refine] = (fx, fy, basis)
+            mx, my = len(fx), len(fy)
+            hx = (gx[-1] - gx[0]) / ((len(gx) - 1) * r)
+            hy = (gy[-1] - gy[0]) / ((len(gy) - 1) * r)
+            ox = np.arange(-(mx - 1), mx) * hx
+            oy = np.arange(-(my - 1), my) * hy
+            kernel = np.sqrt(oy[:, None] ** 2 + ox[None, :] ** 2 + self.c**2)
+            shape = (sfft.next_fast_len(3 * my - 2, real=True),
+                     sfft.next_fast_len(3 * mx - 2, real=True))
+            cache[refine] = (fx, fy, shape, sfft.rfft2(kernel, shape))
         return cache[refine]
+
+    def fine_values(self, alpha: np.ndarray, refine: int) -> np.ndarray:
+        """:math:`\\varphi` at every node of the knot grid refined ``refine`` times, an
+        ``(ny r + 1, nx r + 1)`` array (rows along y), by one FFT convolution.
+
+        The knots and the refined nodes are uniform grids of spacings :math:`(h_x, h_y)`
+        and :math:`(h_x, h_y)/r`, so :math:`g_j` at a node depends only on the node's
+        offset :math:`(o_x, o_y)` from the knot in refined spacings:
+        :math:`\\varphi_{ab} = \\sum_{cd} A_{cd}\\,k(a - c, b - d)` with
+        :math:`k(o_y, o_x) = \\sqrt{(o_x h_x/r)^2 + (o_y h_y/r)^2 + c^2}` and :math:`A`
+        the coefficients placed on every r-th node (zero elsewhere): a linear
+        convolution, exact up to the FFT's round-off (a few 1e-16 of
+        :math:`\\sum_j|\\alpha_j|\\,g_j`, as the direct sum's; tested against it).  It
+        costs :math:`O(M\\log M)` for the M refined nodes instead of :math:`M N`."""
+        import scipy.fft as sfft
+
+        fx, fy, shape, kf = self._fine_grid(refine)
+        r = int(refine)
+        gx, gy = self.grid
+        a = np.zeros((len(fy), len(fx)))
+        a[::r, ::r] = np.asarray(alpha).reshape(len(gy), len(gx))
+        full = sfft.irfft2(sfft.rfft2(a, shape) * kf, shape)
+        my, mx = a.shape
+        return full[my - 1:2 * my - 1, mx - 1:2 * mx - 1]
 
     def front(self, alpha: np.ndarray, refine: int = 4) -> np.ndarray:
         """The zero contour of :math:`\\varphi` as segments ``(M, 2, 2)``.
 
         Marching squares (:func:`base.distance.marching_squares`) on the knot grid refined
-        ``refine`` times, evaluated only in the knot cells whose corner values change
+        ``refine`` times (its values by :meth:`fine_values`), searched only in the knot
+        cells whose corner values change
         sign or that have a corner within about one knot spacing of a zero
         (:math:`|\\varphi| < h|\\nabla\\varphi|`), and their neighbours (one cell around).
         The linear interpolation of the crossings is accurate to
@@ -277,19 +304,10 @@ class RBFLevelSet:
             return np.zeros((0, 2, 2))
         active = binary_dilation(active, structure=np.ones((3, 3), dtype=bool))
         r = int(refine)
-        fx, fy, basis = self._fine_grid(r)
+        fx, fy = self._fine_grid(r)[:2]
         fine_cells = np.repeat(np.repeat(active, r, axis=0), r, axis=1)
-        if basis is not None:  # all the fine nodes at once (the mask keeps the cells)
-            vals = (basis @ alpha).reshape(len(fy), len(fx))
-            return _distance.marching_squares(fx, fy, vals, cells=fine_cells)
-        nodes = np.zeros((len(fy), len(fx)), dtype=bool)
-        for dj in (0, 1):
-            for di in (0, 1):
-                nodes[dj:dj + fine_cells.shape[0], di:di + fine_cells.shape[1]] |= fine_cells
-        jj, ii = np.nonzero(nodes)
-        vals = np.full(nodes.shape, np.nan)
-        vals[jj, ii] = self.values(alpha, np.column_stack([fx[ii], fy[jj]]))
-        return _distance.marching_squares(fx, fy, vals, cells=fine_cells)
+        # all the fine nodes at once (the mask keeps the cells)
+        return _distance.marching_squares(fx, fy, self.fine_values(alpha, r), cells=fine_cells)
 
     def front_gradient(self, alpha: np.ndarray, segments: np.ndarray | None = None,
                        refine: int = 4) -> tuple[float, float]:

@@ -77,6 +77,7 @@ import numpy as np
 import ufl
 
 from dea_fenicsx.base.scene import SceneError
+from dea_fenicsx.physics import jit
 
 LOG = logging.getLogger(__name__)
 
@@ -215,7 +216,7 @@ def electrode_components(model, phi: np.ndarray | None = None, terminal_dofs=(),
         touches[:, t] = np.asarray(mask, bool)[dofs].any(axis=1)
     DG0 = fem.functionspace(msh, ("DG", 0))
     w = ufl.TestFunction(DG0)
-    vol = fem.assemble_vector(fem.form(w * ufl.dx)).array
+    vol = fem.assemble_vector(jit.form(w * ufl.dx)).array
     areas = vol[DG0.dofmap.list[:n_cells, 0]]  # per cell (the DG0 DOFs may be permuted)
 
     def gather(a):
@@ -270,22 +271,22 @@ class VirtualConductor:
         u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
         T, lam, phi = self.T, self.lam, model.phi
         Tq = (T * T) ** (self.q / 2)
-        self.a_form = fem.form(k * ufl.inner(ufl.grad(u), ufl.grad(v)) * dx)
-        self.b_form = fem.form(h * v * dx)
+        self.a_form = jit.form(k * ufl.inner(ufl.grad(u), ufl.grad(v)) * dx)
+        self.b_form = jit.form(h * v * dx)
         N, D = h * Tq * dx, h * dx
-        self.N_form, self.D_form = fem.form(N), fem.form(D)
-        self.dN_dT = fem.form(ufl.derivative(N, T, v))
+        self.N_form, self.D_form = jit.form(N), jit.form(D)
+        self.dN_dT = jit.form(ufl.derivative(N, T, v))
         state = k * ufl.inner(ufl.grad(T), ufl.grad(lam)) * dx - h * lam * dx
-        self.dN_dphi = fem.form(ufl.derivative(N, phi, v))
-        self.dD_dphi = fem.form(ufl.derivative(D, phi, v))
-        self.dS_dphi = fem.form(ufl.derivative(state, phi, v))
+        self.dN_dphi = jit.form(ufl.derivative(N, phi, v))
+        self.dD_dphi = jit.form(ufl.derivative(D, phi, v))
+        self.dS_dphi = jit.form(ufl.derivative(state, phi, v))
         # per unit change of h_e: the densities of N, D and of the state term
         self._G = fem.Constant(msh, 0.0)
         self._Dc = fem.Constant(msh, 1.0)
         dens = ((ufl.diff(h * Tq, h) - self._G) / self._Dc
                 - ufl.diff(k * ufl.inner(ufl.grad(T), ufl.grad(lam)) - h * lam, h))
-        self.density_form = fem.form(dens * v * dx)
-        self.mass_form = fem.form(v * dx)
+        self.density_form = jit.form(dens * v * dx)
+        self.mass_form = jit.form(v * dx)
         self._mass = None
         self.A = None
         self.ksp = PETSc.KSP().create(self.comm)

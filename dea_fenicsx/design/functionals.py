@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 import ufl
 
-from dea_fenicsx.physics import forms, kinematics
+from dea_fenicsx.physics import forms, jit, kinematics
 from dea_fenicsx.physics.forms import point_dofs
 
 
@@ -110,12 +110,12 @@ class Sensitivity:
         dx = ufl.Measure("dx", domain=space.mesh, metadata=md)
         w = space.w
         mixed = ufl.derivative(ufl.derivative(model._Pi_ufl, w, self.lam_b), model.phi, psi)
-        self.mixed_form = fem.form(mixed)
+        self.mixed_form = jit.form(mixed)
         density = ufl.derivative(model._W_es_ufl, w, self.lam_b)
-        self.density_form = fem.form(density * psi * dx)
-        self.mass_form = fem.form(psi * dx)
+        self.density_form = jit.form(density * psi * dx)
+        self.mass_form = jit.form(psi * dx)
         h_s = forms.heaviside(model.phi, model.heaviside_width, model.heaviside_floor)
-        self.volume_form = fem.form(ufl.derivative(h_s * dx, model.phi, psi))
+        self.volume_form = jit.form(ufl.derivative(h_s * dx, model.phi, psi))
 
     def _vertex_vector(self, form) -> np.ndarray:
         import dolfinx.fem.petsc as fp

@@ -43,6 +43,7 @@ import numpy as np
 
 from dea_fenicsx.base.rssr import rigid_positions
 from dea_fenicsx.design import functionals
+from dea_fenicsx.physics import jit
 from dea_fenicsx.solve import mechanism, newton, problem
 from dea_fenicsx.solve.reuse import FactorReuse
 
@@ -421,7 +422,7 @@ class PlateStateMap(StateMap):
             return
         if self._dR_dphi is None:
             self._dphi = fem.Function(model.V_phi)
-            self._dR_dphi = fem.form(ufl.derivative(solver.residual_ufl, model.phi,
+            self._dR_dphi = jit.form(ufl.derivative(solver.residual_ufl, model.phi,
                                                     self._dphi))
         self._dphi.x.array[:] = model.phi.x.array - phi_old
         vb = fp.assemble_vector(self._dR_dphi)

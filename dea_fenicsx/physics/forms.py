@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import ufl
 
-from dea_fenicsx.physics import kinematics, loads, material
+from dea_fenicsx.physics import jit, kinematics, loads, material
 
 
 def heaviside(phi, width, floor=0.0):
@@ -155,8 +155,8 @@ class PlateModel:
             K = K - self._condensation(dx, v, du)
             Pi, R, K, W_es = (self._release(f) for f in (Pi, R, K, W_es))
         self._Pi_ufl, self._R_ufl, self._W_es_ufl = Pi, R, W_es
-        self.residual_form = fem.form(R)
-        self.tangent_form = fem.form(K)
+        self.residual_form = jit.form(R)
+        self.tangent_form = jit.form(K)
         self._energy_ufl = {"elastic": W_el * dx, "electric": h_e * W_es * dx}
         if tags or follower is not None:
             self._energy_ufl["external"] = -ext
@@ -335,7 +335,6 @@ class PlateModel:
         ``kinematics.PlateSpace.frozen_negative_eigenvalues``).  Elsewhere: the model's
         own ``_R_ufl`` and ``residual_form``.  Compiled on first use.
         ``tests/test_subspace.py`` checks the identity on a planar state."""
-        import dolfinx.fem as fem
 
         if subspace != "in_plane" or not self._enhanced or self.thickness_strain != "linear":
             return self._R_ufl, self.residual_form
@@ -347,26 +346,24 @@ class PlateModel:
                              metadata={"quadrature_degree": self.quadrature_degree})
             Pi = (W_el + self.indicator * W_es) * dx - self._ext_ufl
             R = ufl.derivative(Pi, self.space.w, ufl.TestFunction(self.space.W))
-            cached = self._in_plane_residual = (R, fem.form(R))
+            cached = self._in_plane_residual = (R, jit.form(R))
         return cached
 
     @property
     def energy_forms(self) -> dict:
         """The compiled energy forms (elastic, electric, external if edge loads), compiled on
         first use (a scene that never asks for its energies compiles none)."""
-        import dolfinx.fem as fem
 
         if self._energy_forms is None:
-            self._energy_forms = {k: fem.form(f) for k, f in self._energy_ufl.items()}
+            self._energy_forms = {k: jit.form(f) for k, f in self._energy_ufl.items()}
         return self._energy_forms
 
     @property
     def electrode_area_form(self):
         """The compiled form of the electrode area, compiled on first use."""
-        import dolfinx.fem as fem
 
         if self._electrode_area_form is None:
-            self._electrode_area_form = fem.form(self._area_ufl)
+            self._electrode_area_form = jit.form(self._area_ufl)
         return self._electrode_area_form
 
     def _point_force_vector(self):

@@ -45,6 +45,8 @@ from __future__ import annotations
 import numpy as np
 import ufl
 
+from dea_fenicsx.physics import jit
+
 
 def axis_pair(moment) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """(e, a, b, |M|): the unit axis of a moment vector and an orthonormal pair (a, b) normal
@@ -192,7 +194,7 @@ class FollowerLoads:
         if tag not in self._edge_length:
             one = fem.Constant(self.space.mesh, 1.0)
             self._edge_length[tag] = self.space.mesh.comm.allreduce(
-                fem.assemble_scalar(fem.form(one * ds(tag))))
+                fem.assemble_scalar(jit.form(one * ds(tag))))
         return self._edge_length[tag]
 
     def work(self, ds, dx):
@@ -216,7 +218,7 @@ class FollowerLoads:
         if not self.moments:
             return
         if self._increment_forms is None:
-            self._increment_forms = [fem.form(f) for f in self._increment_ufl]
+            self._increment_forms = [jit.form(f) for f in self._increment_ufl]
         self.space.prolong()
         comm = self.space.mesh.comm
         for (kind, _t, _a, _b, mag), f, off in zip(self._terms, self._increment_forms,

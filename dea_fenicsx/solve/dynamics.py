@@ -51,7 +51,7 @@ import ufl
 
 from dea_fenicsx.base import interrupt
 from dea_fenicsx.base.plan import IntegratorSpec, as_plan
-from dea_fenicsx.physics import kinematics
+from dea_fenicsx.physics import jit, kinematics
 from dea_fenicsx.solve import newton
 
 LOG = logging.getLogger(__name__)  # progress at INFO (the CLI shows it, rank 0)
@@ -105,7 +105,6 @@ class AlphaParameters:
 
 def mass_matrix(model):
     """The constant mass matrix on Q, :math:`T^T M_b T` (PETSc)."""
-    import dolfinx.fem as fem
     import dolfinx.fem.petsc as fp
 
     space = model.space
@@ -117,7 +116,7 @@ def mass_matrix(model):
                      metadata={"quadrature_degree": model.quadrature_degree + 2})
     m = sum(wz * rho * ufl.dot(u0 + z * ud, v0 + z * vd)
             for z, wz in kinematics.thickness_rule(model.H, 2)) * dx
-    Mb = fp.assemble_matrix(fem.form(m))
+    Mb = fp.assemble_matrix(jit.form(m))
     Mb.assemble()
     return space.restrict_matrix(Mb) if space.T is not None else Mb
 
@@ -387,9 +386,9 @@ class _KelvinVoigt:
             form += wz * 2 * alpha_d * model.material.mu * ufl.inner(Edot, dE)
         r = form * dx
         du = ufl.TrialFunction(W)
-        self.r_form = fem.form(r)
-        self.kw_form = fem.form(ufl.derivative(r, w, du))
-        self.kv_form = fem.form(ufl.derivative(r, self.vel, du))
+        self.r_form = jit.form(r)
+        self.kw_form = jit.form(ufl.derivative(r, w, du))
+        self.kv_form = jit.form(ufl.derivative(r, self.vel, du))
         self.rb = fp.create_vector(W)
         self.Kw = fp.create_matrix(self.kw_form)
         self.Kv = fp.create_matrix(self.kv_form)

@@ -44,6 +44,7 @@ from dea_fenicsx.base.stepping import (  # noqa: F401  (re-exported for callers)
     classify_unstable_stop,
     step_stage,
 )
+from dea_fenicsx.physics import jit
 from dea_fenicsx.physics.forms import PlateModel
 from dea_fenicsx.solve import linsolve
 from dea_fenicsx.solve.reuse import FactorReuse
@@ -209,7 +210,7 @@ class NewtonSolver:
 
             space = self.model.space
             self._dw = fem.Function(space.W)
-            self._action = fem.form(ufl.derivative(self.residual_ufl, space.w, self._dw))
+            self._action = jit.form(ufl.derivative(self.residual_ufl, space.w, self._dw))
             self._v0 = self.x.duplicate()
         return self._action
 
@@ -380,8 +381,9 @@ class NewtonSolver:
         last factorization (``refactor``: assemble and factorize the tangent at the current
         state first).  ``rhs``: local array on Q; returns the owned part of
         :math:`\\lambda`.  With a kept factorization (:meth:`enable_reuse`) the solve is
-        GMRES on the current tangent preconditioned by it (relative residual 1e-10), and
-        ``refactor`` is not needed (``guess``: its initial guess, owned part)."""
+        GMRES on the current tangent preconditioned by it (relative residual
+        ``ReuseOptions.adjoint_rtol``), and ``refactor`` is not needed (``guess``: its
+        initial guess, owned part)."""
         ksp = self.snes.getKSP()
         reuse = self.reuse
         if refactor and reuse is None:

@@ -83,9 +83,13 @@ class ReuseOptions:
     iterations (and restart length) before a solve counts as failed; ``eta_first``: the
     relative inner tolerance of the first correction (then Eisenstat-Walker's
     :math:`\\eta_k = 0.9(\\|R_k\\|/\\|R_{k-1}\\|)^2`, bounded by it), ``eta_min``: the
-    tightest; ``adjoint_rtol``: that of adjoint solves; ``max_it``: Newton corrections
-    per solve; ``factor_cost``: a factorization with its tangent assembly in Krylov
-    iterations (measured: 20 at 20x20 ANCF, 26 at 40x40, 2 cores);
+    tightest; ``adjoint_rtol``: that of adjoint solves (1e-6: the design gradient's
+    measured relative error is then at most 1.4e-6 on the coarse loop of
+    ``tests/test_reuse.py``, against 6e-8 at 1e-8 and 7.5e-6 at 1e-5, a 70th of the
+    design loop's 1e-4 stopping tolerance; the 40x40 loop ends at the same design
+    in 80 iterations with 238 adjoint Krylov iterations instead of 366); ``max_it``:
+    Newton corrections per solve; ``factor_cost``: a factorization with its tangent
+    assembly in Krylov iterations (measured: 20 at 20x20 ANCF, 26 at 40x40, 2 cores);
     ``ritz_floor``: a Ritz value of :math:`K P^{-1}` with real part below this is an
     inertia suspect; ``goal_eta``: with an objective goal (:meth:`FactorReuse.solve`), a
     correction below the goal's residual bound whose state misses the goal is solved to
@@ -103,7 +107,7 @@ class ReuseOptions:
     max_krylov: int = 60
     eta_first: float = 1e-2
     eta_min: float = 1e-10
-    adjoint_rtol: float = 1e-8
+    adjoint_rtol: float = 1e-6
     max_it: int = 12
     ritz_floor: float = 0.1
     goal_eta: float = 0.1
