@@ -4,11 +4,12 @@ the kernels built for this machine's processor.
 FFCx writes each form's kernel as C; DOLFINx compiles it with ``-O2`` for a generic
 x86-64 (or whatever the platform's default is).  The plate's kernels are long
 straight-line arithmetic (the ANCF director, the condensed thickness parameters, their
-derivatives), which the processor's own vector and fused multiply-add instructions
-speed up: measured on the 40x40 planar DEA (AMD EPYC, znver3), the tangent's
-matrix-free action 14.6 -> 10.8 ms, the tangent matrix 93 -> 75 ms, the residual
-5.3 -> 4.8 ms (``demos/bench_design_loop.py`` has the whole loop).  Fused multiply-adds
-round differently, so results differ from generic kernels at round-off (1e-15 relative).
+derivatives), which the processor's own vector instructions speed up: measured on the
+40x40 planar DEA (AMD EPYC, znver3), the tangent's matrix-free action 14.6 -> 10.8 ms,
+the tangent matrix 93 -> 75 ms, the residual 5.3 -> 4.8 ms (``docs/performance.md``).
+The results are bit-identical to the generic kernels' (checked on the planar DEA): FFCx
+compiles as ISO C (``-std=c17``), where GCC contracts no multiply-add into a fused one,
+and no flag here allows reassociation.
 
 The target processor is resolved once, by asking the C compiler what ``-march=native``
 means here (``gcc -march=native -Q --help=target``), and passed by name
