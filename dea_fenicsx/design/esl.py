@@ -106,6 +106,7 @@ def optimize_dynamic(setup, checkpoint=None, resume: bool = False):
         t0 = _time.perf_counter()
         opt.set_design(opt.alpha)
         solver, traj, _ = states.analyse_dynamics()
+        _pose_like(states, solver, traj)
         t1 = _time.perf_counter()
         steps = list(e.steps) or list(range(1, len(traj.t)))
         cases = states.equivalent_static_loads(solver, traj, steps)
@@ -143,6 +144,19 @@ def optimize_dynamic(setup, checkpoint=None, resume: bool = False):
         history["refine"] = dynamic_gradient.refine(opt, e.refine)
     opt.set_design(opt.alpha)
     return opt, history
+
+
+def _pose_like(states, dyn_solver, traj) -> None:
+    """The ESL static problems have the dynamic analysis's Dirichlet values (for a plate:
+    the prestretched frame; a state map's solver starts from the unstretched one, and a
+    dynamic state with those values is no warm start: its first solve fell back to the
+    scene's stages), and, as the reference count of the stable branch, the negative
+    eigenvalues of the initial state's static tangent (which the stages would have set)."""
+    static = states.solver
+    if len(static.bc_values) == len(dyn_solver.bc_values):
+        static.set_bc_values(dyn_solver.bc_values)
+    if getattr(states, "stable_inertia", 0) is None and traj.initial_negatives is not None:
+        states.stable_inertia = traj.initial_negatives
 
 
 def _sum():

@@ -56,6 +56,22 @@ from dea_fenicsx.solve import newton
 
 LOG = logging.getLogger(__name__)  # progress at INFO (the CLI shows it, rank 0)
 
+#: Keep a plate setup's solvers of the dynamic analysis across its analyses
+#: (:func:`analyse`; e.g. the outer cycles of the ESL loop): nothing (forms, matrices,
+#: mass matrix, SNES, the kept factorization's objects) is built again, and a
+#: design-independent initial state (no voltage in any static stage) is solved once.
+#: False builds everything anew for every analysis (as before; ``demos/bench_esl.py``).
+#: (A mechanism's analysis, :func:`mechanism.analyse`, builds its solvers anew.)
+KEEP_ACROSS_ANALYSES = True
+
+
+def kept(setup) -> dict:
+    """The objects kept for ``setup``'s analyses (held by its model, so they live as long
+    as it does), or None with :data:`KEEP_ACROSS_ANALYSES` off."""
+    if not KEEP_ACROSS_ANALYSES:
+        return None
+    return setup.model.__dict__.setdefault("_dynamics_kept", {})
+
 
 @dataclass(frozen=True)
 class VoltageProgram:
@@ -460,6 +476,9 @@ class Trajectory:
     cuts: int = 0
     rejected: int = 0  # converged steps rejected for det F <= 0
     seconds: float = 0.0
+    # negative eigenvalues of the static tangent at the initial state (the acceptance
+    # test of the initial stages), None if no stage ran
+    initial_negatives: int | None = None
 
 
 def integrate(solver: GeneralizedAlphaSolver, t_end: float, dt: float, probes=None,
@@ -551,23 +570,43 @@ def program_from_scene(scene) -> VoltageProgram:
                           tuple(v.table_time), tuple(v.table_value))
 
 
-def initial_stages(solver, stages, program: VoltageProgram, t0: float) -> None:
+def initial_stages(solver, stages, program: VoltageProgram, t0: float) -> int | None:
     """Run a scene's static stages on ``solver`` to the state a dynamic analysis starts
     from at t0: the voltage stage ends at Phi(t0) (and is skipped if that is 0).
+    Returns the negative eigenvalues of the tangent at the final state (the last stage's
+    acceptance test), or None if no stage ran.
 
     Raises:
         RuntimeError: if a stage does not converge.
     """
+    negatives = None
+    for st in _initial_stage_list(stages, program, t0):
+        res = newton.run_stage(solver, st, log=LOG.info)
+        if res.status != newton.STATUS_OK:
+            raise RuntimeError(f"initial static stage '{st.name}' failed: {res.message}")
+        negatives = res.negative_eigenvalues
+    return negatives
+
+
+def _initial_stage_list(stages, program: VoltageProgram, t0: float) -> list:
+    """The stages :func:`initial_stages` runs (the voltage stage ending at Phi(t0),
+    dropped if that is 0)."""
     import dataclasses
 
+    out = []
     for st in stages:
         if st.name == "voltage":
             if program(t0) == 0.0:
                 continue
             st = dataclasses.replace(st, voltage=(0.0, program(t0)))
-        res = newton.run_stage(solver, st, log=LOG.info)
-        if res.status != newton.STATUS_OK:
-            raise RuntimeError(f"initial static stage '{st.name}' failed: {res.message}")
+        out.append(st)
+    return out
+
+
+def design_independent(stages) -> bool:
+    """Whether static ``stages`` end in a state independent of the electrode: no
+    voltage in any of them (the electrode enters the energy only times the voltage)."""
+    return all(st.voltage == (0.0, 0.0) for st in stages)
 
 
 def integrator_settings(spec):
@@ -593,18 +632,42 @@ def analyse(setup, keep_states: bool = True, tape=None):
     dyn = plan.integrator
     program = program_from_scene(plan)
     t_start = dyn.t_start
-    static = newton.NewtonSolver(setup.model, setup.bc_dofs, setup.newton_options)
-    initial_stages(static, setup.stages, program, t_start)
+    keep = kept(setup)
+    if keep is None:
+        keep = {}  # (nothing kept beyond this analysis)
+    static = keep.get("static")
+    if static is None:
+        static = newton.NewtonSolver(setup.model, setup.bc_dofs, setup.newton_options)
+    stages = _initial_stage_list(setup.stages, program, t_start)
+    if "initial" in keep:  # (design-independent: solved by an earlier analysis)
+        q_init, bc_init, negatives = keep["initial"]
+        static.x.array[:] = q_init
+        static.set_bc_values(bc_init)
+        static._sync(static.x)
+    else:
+        negatives = initial_stages(static, setup.stages, program, t_start)
+        if design_independent(stages):
+            keep["initial"] = (static.x.array.copy(), static.bc_values.copy(), negatives)
     q0 = static.x.array.copy()
     params, rayleigh, kv = integrator_settings(dyn)
-    solver = GeneralizedAlphaSolver(setup.model, setup.bc_dofs, params, program, rayleigh,
-                                    setup.newton_options, kelvin_voigt=kv)
+    solver = keep.get("dynamic")
+    if solver is None:
+        solver = GeneralizedAlphaSolver(setup.model, setup.bc_dofs, params, program, rayleigh,
+                                        setup.newton_options, kelvin_voigt=kv)
+    keep["static"] = static
+    if rayleigh[1] == 0.0:  # (the damping a_K K_0 is design-dependent: built anew)
+        keep["dynamic"] = solver
+    if solver.reuse is not None:
+        # the first step factorizes, as a new solver's does: the analysis repeats a fresh
+        # one's solves (so a resumed ESL loop, whose solvers are new, gives the same answers)
+        solver.reuse.invalidate()
     solver.set_bc_values(static.bc_values)
-    static.x.copy(solver.q_n)
+    solver.set_initial(q0, np.zeros_like(q0), np.zeros_like(q0))
     solver.t_n = t_start
     solver.tape = tape
     names = list(setup.probes)
     base = dict(zip(names, setup.space.evaluate(np.array([setup.probes[n] for n in names])),
                     strict=True)) if names else {}
     traj = integrate(solver, dyn.t_end, dyn.dt, setup.probes, base, keep_states, dyn.max_cuts)
+    traj.initial_negatives = negatives
     return solver, traj, q0

@@ -72,6 +72,11 @@ from dea_fenicsx.solve.reuse import forcing
 
 LOG = logging.getLogger(__name__)  # progress at INFO (the CLI shows it, rank 0)
 
+#: The time step's predictor of :class:`MechanismDynamic`: "rigid" carries the last state
+#: rigidly with the linkage; "corotated" adds the last step's change of the plate's shape,
+#: turned with the coupler (:meth:`MechanismDynamic._add_elastic_extrapolation`).
+PREDICTOR = "rigid"
+
 
 class _Border:
     """The bordered Newton system of the plate and the rocker angle (see the module
@@ -183,15 +188,19 @@ class _Border:
         """Apply to the plate state x the rigid motion that takes the joint line from
         (A(t_old), B(th_old)) to (A(t_new), B(th_new)), keeping the width direction
         horizontal: :math:`r \\to Rr + c`, gradients :math:`\\to R\\,r_{,i}` (strain-free)."""
-        m = self.mech
-        A0, B0 = m.crank_tip(m.crank_angle(t_old)), m.rocker_tip(th_old)
-        A1, B1 = m.crank_tip(m.crank_angle(t_new)), m.rocker_tip(th_new)
-        R = coupler_placement(A1, B1, m.l2)[0] @ coupler_placement(A0, B0, m.l2)[0].T
-        c = A1 - R @ A0
+        R, c = self._rigid_motion(t_old, th_old, t_new, th_new)
         blocks = x.array.reshape(-1, 12)  # [r, r_x, r_y, r_z] per node
         for k in range(4):
             blocks[:, 3 * k:3 * k + 3] = blocks[:, 3 * k:3 * k + 3] @ R.T
         blocks[:, 0:3] += c
+
+    def _rigid_motion(self, t_old, th_old, t_new, th_new):
+        """(R, c): the rigid motion :math:`r \\to Rr + c` of :meth:`_move_rigidly`."""
+        m = self.mech
+        A0, B0 = m.crank_tip(m.crank_angle(t_old)), m.rocker_tip(th_old)
+        A1, B1 = m.crank_tip(m.crank_angle(t_new)), m.rocker_tip(th_new)
+        R = coupler_placement(A1, B1, m.l2)[0] @ coupler_placement(A0, B0, m.l2)[0].T
+        return R, A1 - R @ A0
 
     # hooks: the rocker's own terms (statics: none; dynamics: inertia)
     def _theta_alpha(self, th):
@@ -490,12 +499,13 @@ class MechanismStatic(_Border, newton.NewtonSolver):
     #: Whether ``solver.newton = 'reuse'`` solves these bordered problems by Newton-Krylov
     #: with a kept factorization (True) or factorizes at every Newton iteration (False, the
     #: default).  Measured on one ESL outer cycle of ``rssr_optimize.toml`` (36 x 18, one
-    #: process, side by side): kept, 1,312 Newton iterations with 36,269 Krylov iterations
-    #: (28 per Newton iteration: each needs two Krylov solves, the border's to 1e-10) and
-    #: 210 factorizations; factorizing, 683 Newton iterations and 693 factorizations, 0.26x
-    #: the wall time (80 s against 306 s for the cycle).  The soft coupler's Newton paths
-    #: are long (line search, 5-20 iterations from a design's warm start) and its tangent
-    #: changes along them faster than a kept factorization can serve.
+    #: process, ``demos/bench_esl.py``): kept, 1,312 Newton iterations with 36,269 Krylov
+    #: iterations (28 per Newton iteration: each needs two Krylov solves, the border's to
+    #: 1e-10) and 210 factorizations; factorizing, 683 Newton iterations and 693
+    #: factorizations, 0.26x the wall time side by side (80 s against 306 s for the
+    #: cycle).  The soft coupler's Newton paths are long (line search, 5-20
+    #: iterations from a design's warm start) and its tangent changes along them faster
+    #: than a kept factorization can serve.
     kept_factorization = False
 
     def __init__(self, model, joints: Joints, options=None, bc_dofs=()):
@@ -615,12 +625,14 @@ class MechanismDynamic(_Border, dynamics.GeneralizedAlphaSolver):
         self.th_n = self.w_n = self.b_n = self.thdd_n = 0.0
         self.driver_work = 0.0  # accumulated work of the crank drive [J]
         self._F_A = None  # crank force at t_n (trapezoidal driver work)
+        self._last = None  # (q, t, theta3, h) at the start of the last accepted step
 
     def set_initial_rocker(self, theta3: float, rate: float, acceleration: float) -> None:
         """Initial rocker angle, rate and acceleration at t_n (after :meth:`set_initial`)."""
         self.th_n, self.w_n, self.b_n = theta3, rate, acceleration
         self.thdd_n, self.theta3, self.time = acceleration, theta3, self.t_n
         self._F_A = None
+        self._last = None  # (q, t, theta3, h) of the step before (the predictor's)
 
     # Arnold-Bruls: the balance at t_{n+1}, so the virtual displacement is B'(theta_{n+1})
     def _theta_acc(self, th):
@@ -689,6 +701,8 @@ class MechanismDynamic(_Border, dynamics.GeneralizedAlphaSolver):
         self.q_n.copy(self.x)
         self.theta3 = self.th_n + h * self.w_n + 0.5 * h * h * self.b_n
         self._move_rigidly(self.x, self.t_n, self.th_n, self.t_n + h, self.theta3)
+        if PREDICTOR == "corotated" and self._last is not None:
+            self._add_elastic_extrapolation(self.x, h)
         ok, its = self._border_solve(self.t_n + h)
         if not ok:  # the same step again, from a sub-stepped predictor (the map unchanged)
             ok, its = self._rescue(h, its)
@@ -707,6 +721,7 @@ class MechanismDynamic(_Border, dynamics.GeneralizedAlphaSolver):
             self._F_A = F_A
             if self.tape is not None:  # the step, with the rocker's state (dynamic_adjoint)
                 self.tape.record_step(self)
+            self._last = (self.q_n.array.copy(), self.t_n, self.th_n, h)
             self._advance()
             b = self._theta_acc(self.theta3)
             self.w_n += h * ((1 - p.gamma) * self.b_n + p.gamma * b)
@@ -718,13 +733,33 @@ class MechanismDynamic(_Border, dynamics.GeneralizedAlphaSolver):
         self.set_state_to(self.q_n)
         return ok, its
 
+    def _add_elastic_extrapolation(self, x, h: float) -> None:
+        """The co-rotated predictor's second part: ``x`` (the state at t_n carried rigidly
+        to t_n + h) plus the last step's change of the plate's shape relative to the
+        rigid motion, :math:`e = q_n - (R_{n-1}q_{n-1} + c_{n-1})`, turned with the coupler,
+        :math:`x \\mathrel{+}= (h/h_{n-1})\\,R_n e` -- a linear extrapolation of the
+        deformation in the coupler's frame (the rigid motion itself is exact)."""
+        q_prev, t_prev, th_prev, h_prev = self._last
+        d = q_prev.copy()
+        blocks = d.reshape(-1, 12)
+        R0, c0 = self._rigid_motion(t_prev, th_prev, self.t_n, self.th_n)
+        for k in range(4):
+            blocks[:, 3 * k:3 * k + 3] = blocks[:, 3 * k:3 * k + 3] @ R0.T
+        blocks[:, 0:3] += c0
+        e = (self.q_n.array - d).reshape(-1, 12)
+        R1, _ = self._rigid_motion(self.t_n, self.th_n, self.t_n + h, self.theta3)
+        out = x.array.reshape(-1, 12)
+        for k in range(4):
+            out[:, 3 * k:3 * k + 3] += (h / h_prev) * (e[:, 3 * k:3 * k + 3] @ R1.T)
+
     def snapshot(self):
         return super().snapshot() + ((self.th_n, self.w_n, self.b_n, self.thdd_n,
-                                      self.driver_work, self._F_A),)
+                                      self.driver_work, self._F_A, self._last),)
 
     def restore(self, snap) -> None:
         super().restore(snap[:-1])
-        self.th_n, self.w_n, self.b_n, self.thdd_n, self.driver_work, self._F_A = snap[-1]
+        (self.th_n, self.w_n, self.b_n, self.thdd_n, self.driver_work, self._F_A,
+         self._last) = snap[-1]
         self.theta3, self.time = self.th_n, self.t_n
 
     def record(self) -> dict:
