@@ -168,3 +168,52 @@ def test_corotated_predictor_same_states_fewer_iterations(monkeypatch):
     assert np.allclose(a.extra["theta3"], b.extra["theta3"], rtol=0, atol=1e-10)
     assert b.newton_iterations < a.newton_iterations, (b.newton_iterations,
                                                        a.newton_iterations)
+
+
+def _free_communicators() -> int:
+    """How many more MPI communicators this process can create now (MPICH has 2,046)."""
+    from mpi4py import MPI
+
+    made = []
+    try:
+        while len(made) < 100_000:
+            made.append(MPI.COMM_SELF.Dup())
+    except MPI.Exception:
+        pass
+    for c in made:
+        c.Free()
+    return len(made)
+
+
+def test_a_setup_and_its_kept_solvers_are_freed_with_it():
+    """A built setup, after a dynamic analysis that keeps its solvers on the model, is
+    freed with everything it holds once it is dropped: the mesh, the model, the kept
+    static and dynamic solvers -- and with them the MPI communicators of the mesh, of
+    PETSc and of MUMPS.  (Python 3.13.0's ``singledispatchmethod`` cache, which
+    ``forms.release_dispatch_caches`` turns off, kept every UFL traverser and through it
+    every mesh and model alive; the kept solvers' factorizations then used up the 2,046
+    communicators of the process within the test suite, and a MUMPS factorization
+    aborted it.)"""
+    import gc
+    import weakref
+
+    raw = load("planar_dea_dynamic.toml")
+    raw["geometry"]["divisions"] = [4, 4]
+    raw["voltage"]["steps"] = 2
+    raw["dynamics"]["t_end"] = raw["dynamics"].get("t_start", 0.0) + 2 * raw["dynamics"]["dt"]
+
+    def cycle():
+        setup = problem.build(scene.validate(copy.deepcopy(raw)))
+        problem.analyse_dynamics(setup, keep_states=False)
+        kept = dynamics.kept(setup)
+        assert {"static", "dynamic"} <= set(kept)
+        return [weakref.ref(o) for o in (setup.space.mesh, setup.model, kept["static"],
+                                         kept["dynamic"])]
+
+    cycle()  # (the first one also makes what a process creates once)
+    gc.collect()
+    before = _free_communicators()
+    refs = cycle()
+    gc.collect()
+    assert [r() is None for r in refs] == [True] * 4
+    assert _free_communicators() == before

@@ -17,12 +17,58 @@ an explicit quadrature degree.
 
 from __future__ import annotations
 
+import functools
+import importlib
+import sys
+import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
 import ufl
 
 from dea_fenicsx.physics import kinematics, loads, material
+
+# the modules whose classes dispatch by functools.singledispatchmethod (UFL's DAG
+# traversers: every derivative and form compilation; FFCx's code formatter)
+_DISPATCHING_MODULES = ("ufl.corealg.dag_traverser", "ufl.algorithms.apply_derivatives",
+                        "ufl.algorithms.apply_coefficient_split",
+                        "ffcx.codegeneration.C.formatter")
+
+
+def release_dispatch_caches(prefixes=("ufl.", "ffcx.")) -> int:
+    """Turn off the instance cache of every ``functools.singledispatchmethod`` of the
+    loaded UFL and FFCx classes; returns how many were on.
+
+    CPython 3.13.0 and 3.13.1 cache the bound method of each instance in a
+    ``WeakKeyDictionary`` on the descriptor, and the cached closure holds the instance
+    strongly, so no instance is ever freed (CPython issue gh-127750; 3.13.2 removed the
+    cache).  Each UFL traverser of ``ufl.derivative`` and ``fem.form`` keeps its caches of
+    expressions, so every mesh, function space, ``fem.Function`` (and its PETSc vector) and
+    ``fem.Constant`` a form was built on stayed alive for good: a scene's build kept its
+    mesh's duplicated MPI communicator and PETSc's inner one (10 per build), and objects
+    held by them (a model's kept solvers with their MUMPS factorizations) with them, until
+    MPICH's 2,046 communicators ran out and a factorization aborted the process.  With the
+    cache off (``_method_cache = None``, the descriptor's own no-cache path) the method is
+    bound at each call, as in the other Python versions."""
+    count = 0
+    for name, module in list(sys.modules.items()):
+        if module is None or not name.startswith(prefixes):
+            continue
+        for cls in list(vars(module).values()):
+            if not (isinstance(cls, type) and cls.__module__ == name):
+                continue
+            for attr in vars(cls).values():
+                if (isinstance(attr, functools.singledispatchmethod)
+                        and isinstance(getattr(attr, "_method_cache", None),
+                                       weakref.WeakKeyDictionary)):
+                    attr._method_cache = None
+                    count += 1
+    return count
+
+
+for _name in _DISPATCHING_MODULES:
+    importlib.import_module(_name)
+release_dispatch_caches()
 
 
 def heaviside(phi, width, floor=0.0):
