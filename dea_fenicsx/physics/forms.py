@@ -39,14 +39,15 @@ def release_dispatch_caches(prefixes=("ufl.", "ffcx.")) -> int:
     """Turn off the instance cache of every ``functools.singledispatchmethod`` of the
     loaded UFL and FFCx classes; returns how many were on.
 
-    CPython 3.13.0 and 3.13.1 cache the bound method of each instance in a
-    ``WeakKeyDictionary`` on the descriptor, and the cached closure holds the instance
-    strongly, so no instance is ever freed (CPython issue gh-127750; 3.13.2 removed the
-    cache).  Each UFL traverser of ``ufl.derivative`` and ``fem.form`` keeps its caches of
-    expressions, so every mesh, function space, ``fem.Function`` (and its PETSc vector) and
+    CPython 3.13.0 (this project's interpreter) caches the bound method of each instance
+    in a ``WeakKeyDictionary`` on the descriptor, and the cached closure holds the
+    instance strongly, so no instance is ever freed (CPython issue gh-127750, fixed in a
+    later 3.13 release; an interpreter without that dictionary is left alone).  Each UFL
+    traverser of ``ufl.derivative`` and ``fem.form`` keeps its caches of expressions, so
+    every mesh, function space, ``fem.Function`` (and its PETSc vector) and
     ``fem.Constant`` a form was built on stayed alive for good: a scene's build kept its
-    mesh's duplicated MPI communicator and PETSc's inner one (10 per build), and objects
-    held by them (a model's kept solvers with their MUMPS factorizations) with them, until
+    mesh's duplicated MPI communicator and PETSc's inner ones (10 per build), and the
+    objects held by them (a model's kept solvers with their MUMPS instances), until
     MPICH's 2,046 communicators ran out and a factorization aborted the process.  With the
     cache off (``_method_cache = None``, the descriptor's own no-cache path) the method is
     bound at each call, as in the other Python versions."""
