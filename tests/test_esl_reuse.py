@@ -12,6 +12,7 @@ from pathlib import Path
 import dolfinx_solver  # noqa: F401  (must precede dolfinx)
 
 import numpy as np
+from count_communicators import free_communicators  # (tests/: the pytest plugin)
 from petsc4py import PETSc
 
 from dea_fenicsx.base import scene
@@ -170,21 +171,6 @@ def test_corotated_predictor_same_states_fewer_iterations(monkeypatch):
                                                        a.newton_iterations)
 
 
-def _free_communicators() -> int:
-    """How many more MPI communicators this process can create now (MPICH has 2,046)."""
-    from mpi4py import MPI
-
-    made = []
-    try:
-        while len(made) < 100_000:
-            made.append(MPI.COMM_SELF.Dup())
-    except MPI.Exception:
-        pass
-    for c in made:
-        c.Free()
-    return len(made)
-
-
 def test_a_setup_and_its_kept_solvers_are_freed_with_it():
     """A built setup, after a dynamic analysis that keeps its solvers on the model, is
     freed with everything it holds once it is dropped: the mesh, the model, the kept
@@ -212,8 +198,8 @@ def test_a_setup_and_its_kept_solvers_are_freed_with_it():
 
     cycle()  # (the first one also makes what a process creates once)
     gc.collect()
-    before = _free_communicators()
+    before = free_communicators()
     refs = cycle()
     gc.collect()
     assert [r() is None for r in refs] == [True] * 4
-    assert _free_communicators() == before
+    assert free_communicators() == before

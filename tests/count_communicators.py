@@ -6,7 +6,7 @@ file ``$COUNT_COMMUNICATORS_OUT`` (default ``communicators.txt``).  MPICH gives 
 2,046; a session that leaks them aborts when they run out (see docs/performance.md, "The
 ESL loops").  Run, e.g. the test files up to ``test_sweep.py`` in the suite's order::
 
-    PYTHONPATH=.:demos OMP_NUM_THREADS=1 python -m pytest -q -p no:cacheprovider \\
+    PYTHONPATH=.:tests OMP_NUM_THREADS=1 python -m pytest -q -p no:cacheprovider \\
         -p count_communicators $(ls tests/test_*.py | sort | awk '$0<="tests/test_sweep.py"')
     sort -n communicators.txt | head -1      # the fewest left, and after which test
 """
