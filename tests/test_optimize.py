@@ -43,7 +43,7 @@ def test_gradient_taylor_second_order(objective, probes, cases):
     gradient); the volume gradient likewise.  Also for a weighted sum of load cases.
     The states are solved to the solver's tolerance (``state_tolerance = 0``): the
     smallest remainders (1e-11 m) lie below the objective accuracy the design loop asks
-    for by default (1e-8 relative, tested in tests/test_reuse.py)."""
+    for by default (1e-6 relative, tested in tests/test_reuse.py)."""
     opt = make(coarse(objective=objective, probes=probes, load_cases=cases,
                       state_tolerance=0.0))
     rng = np.random.default_rng(3)

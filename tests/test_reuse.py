@@ -112,7 +112,7 @@ def test_static_analysis_same_answer_fewer_factorizations():
 
 def test_design_loop_same_designs_gradient_error_measured():
     """Five HJ iterations with the kept factorization; each design evaluated again with
-    the full Newton: the objective agrees to the state tolerance (relative 1e-8; the
+    the full Newton: the objective agrees to the state tolerance (relative 1e-6; the
     dual-weighted estimate of its error is recorded and below it) and the gradient to
     1e-5 relative (its measured error: the adjoint's 1e-6 Krylov tolerance and the state
     residual), with a third of the full loop's factorizations at most."""
@@ -142,8 +142,10 @@ def test_design_loop_same_designs_gradient_error_measured():
     f_full = factorizations() - before
     J_re = np.array(re.history.objective)
     scale = np.abs(J_full).max()
-    assert np.abs(J_re - np.array(J_full)).max() <= 1e-8 * scale, (J_full, J_re)
-    assert max(re.history.state_error) <= 1e-8 * scale
+    eps = re.settings.state_tolerance  # (the scene's default)
+    assert eps == 1e-6
+    assert np.abs(J_re - np.array(J_full)).max() <= eps * scale, (J_full, J_re)
+    assert max(re.history.state_error) <= eps * scale
     assert max(g_err) <= 1e-5, g_err
     assert f_re <= f_full / 3, (f_re, f_full)
 
@@ -181,6 +183,7 @@ def test_early_refactorization_same_objectives():
     # the former plate: on this coarse loop its Krylov counts make a factorization fall due
     # within 20 designs (the enhanced plate's, fewer, do not: the device is then idle)
     raw["plate"]["thickness_strain"] = "linear"
+    raw["optimization"]["state_tolerance"] = 1e-8  # (states as exact as the comparison)
     for early in (False, True):
         opt = optimizer.Optimizer(problem.build(scene.validate(raw)))
         reuse = opt.states.solver.reuse
@@ -215,7 +218,7 @@ def test_early_refactorization_same_objectives():
 def test_goal_correction_same_objectives():
     """The last correction of a state solve with an objective goal solved to what the goal
     still needs (``ReuseOptions.goal_eta``) instead of landing 1e-4 below the residual
-    tolerance: the same designs' objectives to the state tolerance (1e-8 relative, the
+    tolerance: the same designs' objectives to the state tolerance (1e-6 relative, the
     dual-weighted estimate recorded below it).  (Its Krylov iterations: see
     demos/bench_design_loop.py.)"""
     runs = {}
@@ -230,5 +233,6 @@ def test_goal_correction_same_objectives():
     scale = np.abs(J0).max()
     assert len(J0) == len(J1) == 6
     assert k0 != k1  # the device was at work
-    assert np.abs(J0 - J1).max() <= 1e-8 * scale, (J0, J1)
-    assert err1 <= 1e-8 * scale
+    eps = opt.settings.state_tolerance
+    assert np.abs(J0 - J1).max() <= eps * scale, (J0, J1)
+    assert err1 <= eps * scale

@@ -449,12 +449,15 @@ SECTIONS: dict[str, list[Key]] = {
             check=_int_range(1, 100_000)),
         Key("volume_tolerance", _num, 1e-3, "-", "Allowed excess of the electrode fraction.",
             check=_positive),
-        Key("state_tolerance", _num, 1e-8, "-",
+        Key("state_tolerance", _num, 1e-6, "-",
             "Relative accuracy eps of the objective that each state solve must reach: it "
             "stops once the dual-weighted residual |lambda^T R| (the last design's adjoint "
             "lambda: a first-order estimate of the objective's error) is below eps |J| and "
             "the residual below 1e5 times the solver's tolerance; 0 = always the solver's "
-            "tolerance (solver.newton = 'reuse' only).", check=_nonneg),
+            "tolerance (solver.newton = 'reuse' only).  The default 1e-6 matches the "
+            "adjoint's accuracy: measured on a coarse loop, the objective then within "
+            "8.4e-8 and the gradient within 1.4e-6 of the full Newton's, the gradient "
+            "error no larger than at 1e-8 (docs/performance.md).", check=_nonneg),
         Key("predictor", (bool,), True, "-",
             "Start each state solve with the first-order change of the state for the "
             "design change, dq = -K^-1 dR/dphi dphi (one back-solve with the kept "

@@ -89,7 +89,7 @@ SCENES = ROOT / "demos" / "scenes"
 GOLDEN = HERE / "golden.json"
 RTOL = 1e-10
 RTOL_OVERRIDE: dict[str, float] = {}  # quantity name -> rtol (none needed: see docstring)
-FINAL_OBJECTIVE = "6.087264e-04"      # the main job's final objective, 7 digits
+FINAL_OBJECTIVE = "6.087262e-04"      # the main job's final objective, 7 digits
 THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 for _k, _v in THREAD_ENV.items():  # for this process too (before numpy is imported)
     os.environ[_k] = _v
