@@ -8,7 +8,7 @@ The electrode optimization of the planar DEA, run in one go with
   predictor and with the solver's own tolerance;
 * ``+ predictor``: the first-order state change for the design change (one back-solve);
 * ``+ tolerance``: state solves stopped at the objective's accuracy (the dual-weighted
-  residual, ``optimization.state_tolerance = 1e-8``: the default);
+  residual, ``optimization.state_tolerance = 1e-6``: the default; 1e-8 before 24 Dec);
 * ``+ subspace``: the planar scene on its in-plane subspace (``plate.subspace``; with
   the tolerance, ``auto``), still with the linear-strain residual and the goal-blind
   last correction;
@@ -59,7 +59,7 @@ CONFIGS = [
     ("reuse", {"solver": {"newton": "reuse"},
                "optimization": {"predictor": False, "state_tolerance": 0.0}}, 1, OLD),
     ("+ predictor", {"optimization": {"predictor": True, "state_tolerance": 0.0}}, 1, OLD),
-    ("+ tolerance", {"optimization": {"state_tolerance": 1e-8}}, 1, OLD),
+    ("+ tolerance", {"optimization": {"state_tolerance": 1e-6}}, 1, OLD),
     ("+ subspace", {"plate": {"subspace": "in_plane"}}, 1, OLD),
     ("+ in-plane forms", {}, 1, {**OLD, "in_plane_forms": True}),
     ("+ goal correction", {}, 1, {}),
