@@ -432,7 +432,7 @@ class Connectivity:
 
     def violation(self, ev) -> float:
         """:math:`c = 1 - T_{max} g_{full}/g` of an evaluation (> 0: violated; at most 1
-        however hot an island is, so that the multiplier grows by at most :math:`\rho`
+        however hot an island is, so that the multiplier grows by at most :math:`\\rho`
         per iteration)."""
         return 1.0 - self.settings.temperature_max / ev["temperature"]
 
@@ -462,7 +462,7 @@ class Connectivity:
 
     def mma_rows(self, ev, to_x):
         """The MMA constraint row of the bound: value :math:`c` and its gradient in the
-        MMA variables (``ev["dT"]``: :math:`d(g/g_{full})/d\alpha`; ``to_x``:
+        MMA variables (``ev["dT"]``: :math:`d(g/g_{full})/d\\alpha`; ``to_x``:
         d alpha -> dx)."""
         return (ev["temperature"] / self.settings.temperature_max - 1.0,
                 to_x(ev["dT"]) / self.settings.temperature_max)

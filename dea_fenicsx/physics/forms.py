@@ -376,7 +376,7 @@ class PlateModel:
         :math:`E_\\alpha` stays 0).  The constant-strain kernels skip the unrolled
         condensation (measured 0.60 against 0.90 ms per residual and 1.66 against 2.46 ms
         per tangent action at 20 x 20 ANCF).  Not for ``thickness_strain = 'enhanced'``: its
-        constant-in-z :math:`\beta` is not 0 on a planar state (it takes up the pointwise
+        constant-in-z :math:`\\beta` is not 0 on a planar state (it takes up the pointwise
         plane-stress misfit), so that plate keeps its own forms.  The out-of-plane block,
         where the two differ, keeps the model's ``tangent_form`` (the inertia of
         ``kinematics.PlateSpace.frozen_negative_eigenvalues``).  Elsewhere: the model's
