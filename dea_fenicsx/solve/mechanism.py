@@ -78,6 +78,16 @@ LOG = logging.getLogger(__name__)  # progress at INFO (the CLI shows it, rank 0)
 PREDICTOR = "rigid"
 
 
+def _move_blocks(blocks: np.ndarray, R: np.ndarray, c: np.ndarray | None = None) -> None:
+    """In place, per node of an ANCF state ``blocks`` (n, 12) = [r, r_x, r_y, r_z]: the
+    rigid motion :math:`r \\to Rr + c`, :math:`r_{,i} \\to R\\,r_{,i}` (``c`` None: the
+    rotation alone)."""
+    for k in range(4):
+        blocks[:, 3 * k:3 * k + 3] = blocks[:, 3 * k:3 * k + 3] @ R.T
+    if c is not None:
+        blocks[:, 0:3] += c
+
+
 class _Border:
     """The bordered Newton system of the plate and the rocker angle (see the module
     docstring).  Mixed into :class:`MechanismStatic` and :class:`MechanismDynamic`.
@@ -189,10 +199,7 @@ class _Border:
         (A(t_old), B(th_old)) to (A(t_new), B(th_new)), keeping the width direction
         horizontal: :math:`r \\to Rr + c`, gradients :math:`\\to R\\,r_{,i}` (strain-free)."""
         R, c = self._rigid_motion(t_old, th_old, t_new, th_new)
-        blocks = x.array.reshape(-1, 12)  # [r, r_x, r_y, r_z] per node
-        for k in range(4):
-            blocks[:, 3 * k:3 * k + 3] = blocks[:, 3 * k:3 * k + 3] @ R.T
-        blocks[:, 0:3] += c
+        _move_blocks(x.array.reshape(-1, 12), R, c)
 
     def _rigid_motion(self, t_old, th_old, t_new, th_new):
         """(R, c): the rigid motion :math:`r \\to Rr + c` of :meth:`_move_rigidly`."""
@@ -741,16 +748,12 @@ class MechanismDynamic(_Border, dynamics.GeneralizedAlphaSolver):
         deformation in the coupler's frame (the rigid motion itself is exact)."""
         q_prev, t_prev, th_prev, h_prev = self._last
         d = q_prev.copy()
-        blocks = d.reshape(-1, 12)
-        R0, c0 = self._rigid_motion(t_prev, th_prev, self.t_n, self.th_n)
-        for k in range(4):
-            blocks[:, 3 * k:3 * k + 3] = blocks[:, 3 * k:3 * k + 3] @ R0.T
-        blocks[:, 0:3] += c0
+        _move_blocks(d.reshape(-1, 12), *self._rigid_motion(t_prev, th_prev, self.t_n,
+                                                            self.th_n))
         e = (self.q_n.array - d).reshape(-1, 12)
         R1, _ = self._rigid_motion(self.t_n, self.th_n, self.t_n + h, self.theta3)
-        out = x.array.reshape(-1, 12)
-        for k in range(4):
-            out[:, 3 * k:3 * k + 3] += (h / h_prev) * (e[:, 3 * k:3 * k + 3] @ R1.T)
+        _move_blocks(e, R1)
+        x.array.reshape(-1, 12)[:] += (h / h_prev) * e
 
     def snapshot(self):
         return super().snapshot() + ((self.th_n, self.w_n, self.b_n, self.thdd_n,
