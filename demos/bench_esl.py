@@ -41,9 +41,8 @@ import time
 import tomllib
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-SCENES = ROOT / "demos" / "scenes"
-ENV = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+from bench_design_loop import ENV, ROOT, SCENES, merge  # (this folder: the shared parts)
+
 FILES = {"planar": "planar_dea_dynamic_distance.toml", "rssr": "rssr_optimize.toml"}
 
 # name -> (scene overrides, module switches); "before" runs the package of --before
@@ -53,13 +52,6 @@ CONFIGS = {
     "rebuilt solvers": ({}, {"keep": False}),
     "after": ({}, {}),
 }
-
-
-def merge(base: dict, extra: dict) -> dict:
-    out = {k: (dict(v) if isinstance(v, dict) else v) for k, v in base.items()}
-    for sec, table in extra.items():
-        out.setdefault(sec, {}).update(table)
-    return out
 
 
 def worker(raw: dict, switches: dict) -> dict:
