@@ -21,7 +21,14 @@ Configurations:
   Dirichlet values (before, a plate's first ESL solve fell back to the scene's stages),
   the dynamic analysis's solvers carried across the outer cycles and its
   design-independent initial state solved once; the mechanism's bordered ESL problems
-  factorizing at every Newton iteration.
+  factorizing at every Newton iteration, each started by modified Newton steps on its
+  case's own last factorization, and the mechanism's analyses started from the last
+  one (the initial equilibrium in one step, the time steps predicted from the last
+  trajectory);
+* ``no stale steps``: the default without those modified Newton steps
+  (``design.statemaps.STALE_STEPS = False``);
+* ``no previous analysis``: the default with every mechanism analysis from its rigid
+  placement and rigid predictors (``solve.mechanism.FROM_PREVIOUS``).
 
 Run::
 
@@ -50,6 +57,8 @@ CONFIGS = {
     "before": ({}, {}),
     "full Newton": ({"solver": {"newton": "full"}}, {}),
     "rebuilt solvers": ({}, {"keep": False}),
+    "no stale steps": ({}, {"stale": False}),
+    "no previous analysis": ({}, {"previous": False}),
     "after": ({}, {}),
 }
 
@@ -62,13 +71,16 @@ def worker(raw: dict, switches: dict) -> dict:
 
     PETSc.Log.begin()
     from dea_fenicsx.base import scene
-    from dea_fenicsx.design import esl
+    from dea_fenicsx.design import esl, statemaps
     from dea_fenicsx.solve import dynamics, mechanism, problem
 
     for key, (module, name) in (("keep", (dynamics, "KEEP_ACROSS_ANALYSES")),
-                                ("mech_steps", (mechanism, "STEP_REUSE"))):
+                                ("stale", (statemaps, "STALE_STEPS"))):
         if key in switches:
             setattr(module, name, switches[key])
+    if "previous" in switches:  # the mechanism's start from the last analysis
+        mechanism.FROM_PREVIOUS.update(initial=switches["previous"],
+                                       steps=switches["previous"])
 
     def events():
         return {k: PETSc.Log.Event(e).getPerfInfo()["count"]

@@ -374,6 +374,9 @@ def test_mechanism_failed_step_is_rescued_not_cut(monkeypatch):
     the step, and the state moves by the half steps' time-discretization error."""
     from dea_fenicsx.solve import dynamic_adjoint, mechanism
 
+    # every run from the rigid placement and predictors, not from the previous run's
+    # trajectory (which would be this design's own, and converge at once)
+    monkeypatch.setattr(mechanism, "FROM_PREVIOUS", {"initial": False, "steps": False})
     opt, _, _ = rssr(2, dt=0.01)
     setup = opt.setup
     t_fail = setup.plan.integrator.t_start + 0.02  # the second step's end
@@ -389,13 +392,13 @@ def test_mechanism_failed_step_is_rescued_not_cut(monkeypatch):
     orig = mechanism._Border._border_solve
     failed = []
 
-    def fail_once(self, t, max_it=None):
+    def fail_once(self, t, max_it=None, **kw):
         """The first dynamic solve of the step ending at t_fail stops after one iteration."""
         if isinstance(self, mechanism.MechanismDynamic) and abs(t - t_fail) < 1e-12 \
                 and abs(self.h - 0.01) < 1e-12 and not failed:
             failed.append(t)
-            return orig(self, t, max_it=1)
-        return orig(self, t, max_it)
+            return orig(self, t, max_it=1, **kw)
+        return orig(self, t, max_it, **kw)
 
     monkeypatch.setattr(mechanism._Border, "_border_solve", fail_once)
     steps1, q1, th1 = run()

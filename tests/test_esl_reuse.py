@@ -98,11 +98,19 @@ def test_plate_dynamics_with_kept_solvers_is_the_fresh_analysis():
 
 
 def test_mechanism_dynamics_with_kept_solvers_is_the_fresh_analysis():
-    """The same for the RSSR coupler (two steps, design-dependent initial state: solved
-    again, on the kept static solver): states and rocker angles to the Newton tolerance."""
-    fresh, _ = analyses(rssr(), keep=False)
-    kept, _ = analyses(rssr(), keep=True)
-    assert max_state_difference(kept, fresh) <= 1e-10 * 0.072
+    """The same for the RSSR coupler (two steps, design-dependent initial state): kept,
+    the second analysis seeks its initial equilibrium from the first design's in one
+    step (``mechanism.warm_equilibrium``) and predicts its time steps from the first
+    trajectory (``MechanismDynamic._previous_design_predictor``); the states and rocker
+    angles are the fresh analysis's to the Newton tolerance, in fewer factorizations
+    and Newton iterations.  (The Newton paths differ, so the states differ by their
+    stopping errors: residuals up to the tolerance, 6.5e-10 N here, on a coupler whose
+    compliance is ~3 m/N -- measured 1.9e-10 m, 2.6e-9 of its length.)"""
+    fresh, f_fresh = analyses(rssr(), keep=False)
+    kept, f_kept = analyses(rssr(), keep=True)
+    assert f_kept < f_fresh, (f_kept, f_fresh)
+    assert kept.newton_iterations < fresh.newton_iterations
+    assert max_state_difference(kept, fresh) <= 1e-8 * 0.072
     assert np.allclose(kept.extra["theta3"], fresh.extra["theta3"], rtol=0, atol=1e-10)
     assert np.allclose(kept.extra["driver_work"], fresh.extra["driver_work"], rtol=1e-8,
                        atol=1e-15)
@@ -127,6 +135,63 @@ def test_first_esl_solves_start_at_the_dynamic_state(monkeypatch):
     assert stages == ["prestretch"], stages  # the dynamic analysis's initial stage only
     assert opt.states.stable_inertia == 0
     assert len(hist["dynamic_objective"]) == 1
+
+
+def test_mechanism_initial_state_from_the_last_design_is_the_staged_one():
+    """The start of a mechanism's analysis for a new design, from the last design's
+    equilibrium in one step against the scene's voltage ramp from the rigid placement:
+    the same equilibrium and, as the three differenced static states are polished to
+    the round-off floor (``MechanismStatic.polish``), the same initial acceleration to
+    1e-6 (unpolished, the stopping points' differences amplified by 1/delta^2 made it
+    differ by 8e-5 at 36 x 18), in fewer factorizations."""
+    from dea_fenicsx.solve import mechanism
+
+    setup, opt, designs = two_designs(rssr())
+    program = dynamics.program_from_scene(setup.plan)
+    t0 = setup.plan.integrator.t_start
+    static = mechanism.static_solver(setup)
+    first = mechanism.initial_state(static, program, t0, setup.stages)
+    warm = (first[0].copy(), first[3][0], static.initial_negatives)
+    opt.set_design(designs[1])
+    out, counts = {}, {}
+    for name, w in (("staged", None), ("warm", warm)):
+        before = factorizations()
+        static = mechanism.static_solver(setup)
+        out[name] = mechanism.initial_state(static, program, t0, setup.stages, warm=w)
+        counts[name] = factorizations() - before
+        assert static.initial_negatives == warm[2]
+    (q_s, v_s, a_s, th_s), (q_w, v_w, a_w, th_w) = out["staged"], out["warm"]
+    assert np.max(np.abs(q_s - first[0])) > 1e-6  # the designs' equilibria differ
+    assert np.max(np.abs(q_w - q_s)) <= 1e-12
+    assert np.max(np.abs(v_w - v_s)) <= 1e-8 * np.max(np.abs(v_s))
+    assert np.max(np.abs(a_w - a_s)) <= 1e-6 * np.max(np.abs(a_s))
+    assert np.allclose(th_w, th_s, rtol=1e-6, atol=1e-12)
+    assert counts["warm"] < counts["staged"], counts
+
+
+def test_mechanism_esl_solves_with_stale_steps_same_loop(monkeypatch):
+    """The mechanism's ESL solves starting with modified Newton steps on their case's own
+    last factorization (``statemaps.STALE_STEPS``, one factorization slot per case)
+    against full Newton from the last state: the same objectives (measured 1.8e-8) and
+    the same design (6e-8), in fewer factorizations (42 against 50).  Both rest on
+    adjoints from factorizations made near the converged state
+    (``mechanism.ADJOINT_STALENESS``): with the last iterate's, wherever it was made,
+    the designs differed by 3e-4 after three iterations."""
+    from dea_fenicsx.design import statemaps
+
+    raw = rssr()
+    raw["esl"].update(inner_iterations=3, max_outer=1)
+    runs = {}
+    for stale in (False, True):
+        monkeypatch.setattr(statemaps, "STALE_STEPS", stale)
+        before = factorizations()
+        opt, hist = esl.optimize_dynamic(problem.build(scene.validate(copy.deepcopy(raw))))
+        runs[stale] = (opt, factorizations() - before)
+    (a, fa), (b, fb) = runs[False], runs[True]
+    assert len(a.history.objective) == len(b.history.objective) == 3
+    assert np.allclose(a.history.objective, b.history.objective, rtol=1e-7, atol=0)
+    assert np.abs(a.alpha - b.alpha).max() <= 1e-6 * np.abs(a.alpha).max()
+    assert fb < fa, (fb, fa)
 
 
 def test_esl_cycles_same_objectives_with_kept_solvers():

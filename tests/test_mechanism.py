@@ -137,7 +137,11 @@ def test_esl_static_problems_return_the_dynamic_state(esl_setup):
 
 def test_mechanism_gradient_taylor_second_order(esl_setup_full):
     """|J(a + h da) - J(a) - h dJ.da| falls like h^2 for the grey-weighted Z-displacement
-    of P over ESL cases of the mechanism: the adjoint of the bordered system is right."""
+    of P over ESL cases of the mechanism: the adjoint of the bordered system is right.
+    The rates are 2 to 0.05 (measured 2.00, 2.01, 2.03): a gradient error shows as rates
+    drifting above 2 as h falls (2.08, 2.18, 2.47 when the adjoint took the tangent of the
+    last Newton iterate wherever it was made, a 4e-4 error of dJ.da; see
+    ``mechanism.ADJOINT_STALENESS``)."""
     _, opt, _, _ = esl_setup_full
     rng = np.random.default_rng(3)
     alpha = opt.alpha0 + 0.02 * np.abs(opt.alpha0).max() * rng.uniform(-1, 1, opt.alpha0.shape)
@@ -148,7 +152,7 @@ def test_mechanism_gradient_taylor_second_order(esl_setup_full):
         rem.append(abs(opt.evaluate(alpha + h * da)["J"] - ev["J"] - h * ev["dJ"] @ da))
     assert abs(ev["dJ"] @ da) > 1e3 * rem[-1], (ev["dJ"] @ da, rem)
     rates = np.log2(np.array(rem[:-1]) / np.array(rem[1:]))
-    assert np.all(rates > 1.8), (rem, rates)
+    assert np.all(np.abs(rates - 2.0) < 0.05), (rem, rates)
 
 
 def test_mechanism_gradient_with_a_kept_factorization(esl_setup, esl_setup_full):

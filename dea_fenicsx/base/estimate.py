@@ -29,6 +29,10 @@ _SECONDS_PER_NEWTON = (2.94, 78_732, 1.45)
 factorization whose flops grow as N^1.47 (1.85e10 at 78,732, 1.39e11 at 311,052
 unknowns: ``demos/bench_scaling.py``; nested dissection of a 2D mesh: N^1.5); the
 assemblies grow as N."""
+_SLOT_SHARE = 0.5
+"""A mechanism's ESL case keeps a tangent and its MUMPS factor: this share of the solver
+part above per case (``rssr_optimize.toml``, 8,436 unknowns, 10 cases: peak RSS 818 MB
+against 496 MB without them, 32 MB per case; the model gives 62 MB for the solver)."""
 LARGE_SECONDS = 60.0
 """Work estimated above this many seconds is reported as large (``estimate['large']``)."""
 
@@ -103,7 +107,8 @@ def estimate(data: dict, counts: dict | None = None, available: int | None = Non
     Returns:
         A dict: ``vertices``, ``cells``, ``unknowns``, ``knots``, ``time_steps``,
         ``newton_iterations`` (rough), ``memory`` [B] and its parts ``memory_solver``,
-        ``memory_levelset``, ``memory_history``, ``available`` [B] (0 = unknown),
+        ``memory_levelset``, ``memory_history``, ``memory_slots`` (a mechanism's ESL
+        factorizations), ``available`` [B] (0 = unknown),
         ``seconds`` (rough, one core), ``key`` (the key that sets the largest part),
         ``large`` (True if more than a quarter of the memory or LARGE_SECONDS) and
         ``summary`` (one line to print).
@@ -146,7 +151,13 @@ def estimate(data: dict, counts: dict | None = None, available: int | None = Non
         if keep:  # state, velocity and acceleration of every step (+ ESL load cases)
             per_step += 3 * 8.0 * unknowns * (2 if analysis == "optimize_dynamic" else 1)
         history = steps * per_step
-    memory = _MEMORY_BASE + solver + levelset_bytes + history
+    slots = 0.0
+    if analysis == "optimize_dynamic" and data["mechanism"]["type"] != "none":
+        # a tangent and its factorization kept per ESL case (the bordered solves' stale
+        # steps): measured 32 MB each at 8,436 unknowns, about half the solver's model
+        e = data["esl"]
+        slots = _SLOT_SHARE * solver * (len(e["steps"]) or steps)
+    memory = _MEMORY_BASE + solver + levelset_bytes + history + slots
     # factorized Newton iterations: ~4 per static step, ~3 per time step, ~3 per design
     # iteration and load case, ~4 per ESL case solve (measured on the planar DEA scenes);
     # with a kept factorization (solver.newton = 'reuse') the equivalents in cost are ~2
@@ -169,7 +180,8 @@ def estimate(data: dict, counts: dict | None = None, available: int | None = Non
         newton = e["max_outer"] * (newton + e["inner_iterations"] * n_cases * per_case)
     s0, n0, expo = _SECONDS_PER_NEWTON
     seconds = newton * s0 * (unknowns / n0) ** expo + 1e-5 * knots**1.5
-    parts = {size_key: solver, "levelset.knots": levelset_bytes, "dynamics.dt": history}
+    parts = {size_key: solver, "levelset.knots": levelset_bytes, "dynamics.dt": history,
+             "esl.steps": slots}
     key = max(parts, key=parts.get)
     avail = available_memory() if available is None else available
     summary = (f"about {_fmt_count(unknowns)} unknowns ({_fmt_count(nv)} vertices"
@@ -181,7 +193,8 @@ def estimate(data: dict, counts: dict | None = None, available: int | None = Non
     return {"vertices": nv, "cells": float(counts["cells"]), "unknowns": unknowns,
             "knots": knots, "time_steps": steps, "newton_iterations": newton,
             "memory": memory, "memory_solver": solver, "memory_levelset": levelset_bytes,
-            "memory_history": history, "available": avail, "seconds": seconds, "key": key,
+            "memory_history": history, "memory_slots": slots, "available": avail,
+            "seconds": seconds, "key": key,
             "large": bool(seconds > LARGE_SECONDS or (avail and memory > avail / 4)),
             "summary": summary}
 

@@ -57,6 +57,10 @@ LOG = logging.getLogger(__name__)  # progress at INFO (the CLI shows it, rank 0)
 # the narrower window between it and the solver's tolerance).
 GOAL_RESIDUAL = 1e5
 
+#: Whether a mechanism's ESL solve starts with modified Newton steps on its case's own
+#: last factorization (``mechanism.MechanismStatic.stale_steps``; one kept per case).
+STALE_STEPS = True
+
 
 @dataclass
 class LoadCase:
@@ -167,10 +171,10 @@ class StateMap:
             raise RuntimeError("adjoint_solve before a forward_solve")
         # a solve that needed no iteration left no factorization of this state
         case = self._case
+        n = len(self.solver.x.array)
         if self.solver.reuse is None:
             self.sens.adjoint(self.solver, dJdq, refactor=self._its == 0)
             return
-        n = len(self.solver.x.array)
         if self.early_refactor:  # a factorization due after the adjoint: before it
             self.solver.reuse.refactor_if_due()
         self.sens.adjoint(self.solver, dJdq, guess=case.lam)
@@ -489,6 +493,8 @@ class MechanismStateMap(StateMap):
         self._activate(case)
         if case.q is None:
             raise RuntimeError("a mechanism is optimized with ESL load cases (optimize_dynamic)")
+        if STALE_STEPS:
+            solver.factorization_slot(self.case_index(case))
         its0 = solver.iterations
         phi = setup.model.phi
         phi_new = phi.x.array.copy()
@@ -500,6 +506,8 @@ class MechanismStateMap(StateMap):
             phi.x.array[:] = values
             solver.x.array[:] = case.q
             solver.theta3 = case.theta3
+            if values is phi_new and STALE_STEPS:
+                solver.stale_steps()  # with this case's last factorization
             return solver.solve()[0]
 
         def accept(values) -> None:

@@ -67,7 +67,7 @@ from dea_fenicsx.base.rssr import (
     rigid_positions,
 )
 from dea_fenicsx.physics.forms import point_dofs, vertex_at
-from dea_fenicsx.solve import dynamics, newton
+from dea_fenicsx.solve import dynamics, linsolve, newton
 from dea_fenicsx.solve.reuse import forcing
 
 LOG = logging.getLogger(__name__)  # progress at INFO (the CLI shows it, rank 0)
@@ -76,6 +76,12 @@ LOG = logging.getLogger(__name__)  # progress at INFO (the CLI shows it, rank 0)
 #: rigidly with the linkage; "corotated" adds the last step's change of the plate's shape,
 #: turned with the coupler (:meth:`MechanismDynamic._add_elastic_extrapolation`).
 PREDICTOR = "rigid"
+
+#: Whether a mechanism's dynamic analysis starts from the previous analysis of the same
+#: setup (an optimization's last design, kept by ``dynamics.kept``): the initial
+#: equilibrium sought from the last one (:func:`warm_equilibrium`) and the time steps
+#: predicted from the last trajectory (:meth:`MechanismDynamic._previous_design_predictor`).
+FROM_PREVIOUS = {"initial": True, "steps": True}
 
 
 def _move_blocks(blocks: np.ndarray, R: np.ndarray, c: np.ndarray | None = None) -> None:
@@ -157,6 +163,7 @@ class _Border:
         self._y2 = None  # the last K_ff^-1 c1 (a kept factorization's initial guess)
         self._lam_theta = 0.0  # the rocker component of the last adjoint
         self._merit_scale = 0.0  # the magnitude of the merit's parts (MERIT_FLOOR)
+        self._factor_norm = math.inf  # residual norm where the last factorization was made
 
     # -- joint kinematics -------------------------------------------------------------------
     def _n_owned(self):
@@ -321,10 +328,11 @@ class _Border:
         else:
             self.snes.getKSP().solve(b, out)
 
-    def _border_solve(self, t: float, max_it: int | None = None) -> tuple[bool, int]:
-        """Newton on (q, theta3) at time t from the current (x, theta3); with a kept
-        factorization the corrections are inexact (Eisenstat-Walker tolerances, as
-        :meth:`reuse.FactorReuse.solve`)."""
+    def _border_solve(self, t: float, max_it: int | None = None,
+                      min_it: int = 0) -> tuple[bool, int]:
+        """Newton on (q, theta3) at time t from the current (x, theta3), at least
+        ``min_it`` iterations; with a kept factorization the corrections are inexact
+        (Eisenstat-Walker tolerances, as :meth:`reuse.FactorReuse.solve`)."""
         max_it = max_it or self.options.max_it
         ksp = self.snes.getKSP()
         if self.reusing:
@@ -345,13 +353,14 @@ class _Border:
                     self.options.monitor(its, norm)
                 if not math.isfinite(norm):
                     break
-                if norm <= max(self._atol, self.options.rtol * norm0):
+                if norm <= max(self._atol, self.options.rtol * norm0) and its >= min_it:
                     ok = True
                     break
                 if its == max_it:
                     break
                 if self.reuse is None:
                     c1, ca, k = self._border_tangent(self.x, th)
+                    self._factor_norm = norm
                     ksp.solve(F, y1)
                     ksp.solve(c1, y2)
                 else:
@@ -469,8 +478,9 @@ class _Border:
             self._border_residual(self.x, self.theta3)
             c1, ca, k = self._border_tangent_mf(self.x, self.theta3)
             self._border_data = (c1.copy(), ca.copy(), k)
-        elif refactor or self._border_data is None:
-            self._border_residual(self.x, self.theta3)
+        elif refactor or self._border_data is None or \
+                self._factor_norm > ADJOINT_STALENESS * self._atol:
+            _, _, self._factor_norm = self._border_residual(self.x, self.theta3)
             c1, ca, k = self._border_tangent(self.x, self.theta3)
             self._border_data = (c1.copy(), ca.copy(), k)
         c1, ca, k = self._border_data
@@ -521,6 +531,8 @@ class MechanismStatic(_Border, newton.NewtonSolver):
                                       options, prefix="dea_mech_static_")
         self._init_border(joints, sets)
         self._t_done = None  # time of the last converged solve
+        self.initial_negatives = None  # set by initial_state (its acceptance test)
+        self.stale_iterations = 0  # modified Newton steps kept by stale_steps
 
     def supports_reuse(self) -> bool:
         """Only with :attr:`kept_factorization` (then as :meth:`_Border.supports_reuse`)."""
@@ -532,7 +544,7 @@ class MechanismStatic(_Border, newton.NewtonSolver):
         factorized here (MUMPS inertia) plus one if the Schur complement of the rocker
         angle is negative.  The factorization and the border are kept for
         :meth:`adjoint_solve`."""
-        self._border_residual(self.x, self.theta3)  # G, which the tangent's k uses
+        _, _, self._factor_norm = self._border_residual(self.x, self.theta3)  # (G: for k)
         y2 = self.x.duplicate()
         if self.reusing:  # exact: the kept factorization made anew at this state
             self.enable_reuse().refactor()
@@ -577,6 +589,87 @@ class MechanismStatic(_Border, newton.NewtonSolver):
         if ok:
             self._t_done = self.time
         return ok, its, (2 if ok else -1)
+
+    def polish(self) -> bool:
+        """One more full Newton iteration at the converged state (the quadratic step takes
+        a residual at the tolerance to the round-off floor): for states that are
+        differenced (:func:`initial_state`), whose stopping error the difference would
+        amplify.  False (the state unchanged) if it fails."""
+        with self.factorizing():
+            return self._border_solve(self.time, min_it=1)[0]
+
+    def factorization_slot(self, key) -> None:
+        """Make ``key``'s tangent matrix and MUMPS factorization the solver's, keeping the
+        current ones (with their border :math:`c_1, c_a, k`) under the current key: one
+        slot per ESL load case, so that a case's next solve (the next design) finds the
+        factorization of its own last one (:meth:`stale_steps`).  A new slot starts with
+        a matrix of its own and no factorization.  Each slot holds a matrix and
+        a factorization of the plate's size (measured: about 25 MB each at 36 x 18)."""
+        from petsc4py import PETSc
+
+        slots = self.__dict__.setdefault("_slots", {})
+        current = self.__dict__.get("_slot")
+        if key == current:
+            return
+        slots[current] = (self.K, self.snes.getKSP(), self._border_data, self._factor_norm)
+        if key in slots:
+            self.K, ksp, self._border_data, self._factor_norm = slots.pop(key)
+        else:
+            # (a product T^T K_b T of its own: PETSc reuses a product's symbolic part only
+            # in the matrix it made, so a duplicate could not take the next products)
+            self.K = self.model.space.restrict_matrix(self.Kb)
+            self.K.zeroRowsColumns(self.bc_global, diag=self.bc_scale)
+            ksp = PETSc.KSP().create(self.K.getComm())
+            ksp.setType("preonly")
+            ksp.getPC().setType("cholesky")
+            ksp.getPC().setFactorSolverType("mumps")
+            linsolve.configure_factor(ksp, self.K, self.K.getComm().size,
+                                      self.options.linear)
+            self._border_data, self._factor_norm = None, math.inf
+        self.snes.setKSP(ksp)
+        self._slot = key
+
+    def stale_steps(self, max_steps: int = 3, ratio: float = 0.25) -> int:
+        """Modified Newton steps at ``self.time`` with the last factorization and its border
+        (made at an earlier state: in an ESL loop, this case's last solve at the previous
+        design), before a full Newton solve: each step costs two back-substitutions and a
+        residual instead of an assembly and a factorization, and is kept only if it cuts
+        the residual norm by ``ratio`` (so it never leaves the state worse).  Returns the
+        steps kept (0 without a factorization)."""
+        if self._border_data is None or self.reuse is not None:
+            return 0
+        c1, ca, k = self._border_data
+        ksp = self.snes.getKSP()
+        y1, y2, x_old = self.x.duplicate(), self.x.duplicate(), self.x.duplicate()
+        t, kept = self.time, 0
+        try:
+            ksp.solve(c1, y2)
+            schur = k - ca.dot(y2)
+            th = self.theta3
+            self._set_joints(self.x, t, th)
+            F, R_th, norm = self._border_residual(self.x, th)
+            for _ in range(max_steps):
+                if not (math.isfinite(norm) and math.isfinite(schur) and schur != 0.0):
+                    break
+                ksp.solve(F, y1)
+                dth = (ca.dot(y1) - R_th) / schur
+                self.x.copy(x_old)
+                self.x.axpy(-1.0, y1)
+                self.x.axpy(-dth, y2)
+                self._set_joints(self.x, t, th + dth)
+                F, R_th, new = self._border_residual(self.x, th + dth)
+                if not new <= ratio * norm:
+                    x_old.copy(self.x)
+                    self._set_joints(self.x, t, th)
+                    break
+                th, norm, kept = th + dth, new, kept + 1
+            self.theta3 = th
+        finally:
+            for v in (y1, y2, x_old):
+                v.destroy()
+        self._sync(self.x)
+        self.stale_iterations += kept
+        return kept
 
     def set_time(self, t: float) -> None:
         """Solve at time ``t`` next, from the state as it is (no rigid predictor)."""
@@ -633,6 +726,8 @@ class MechanismDynamic(_Border, dynamics.GeneralizedAlphaSolver):
         self.driver_work = 0.0  # accumulated work of the crank drive [J]
         self._F_A = None  # crank force at t_n (trapezoidal driver work)
         self._last = None  # (q, t, theta3, h) at the start of the last accepted step
+        self.previous = None  # (times, states, rocker angles) of the previous design's
+        # analysis (the predictor of _previous_design_predictor), or None
 
     def set_initial_rocker(self, theta3: float, rate: float, acceleration: float) -> None:
         """Initial rocker angle, rate and acceleration at t_n (after :meth:`set_initial`)."""
@@ -710,6 +805,7 @@ class MechanismDynamic(_Border, dynamics.GeneralizedAlphaSolver):
         self._move_rigidly(self.x, self.t_n, self.th_n, self.t_n + h, self.theta3)
         if PREDICTOR == "corotated" and self._last is not None:
             self._add_elastic_extrapolation(self.x, h)
+        self._previous_design_predictor(h)
         ok, its = self._border_solve(self.t_n + h)
         if not ok:  # the same step again, from a sub-stepped predictor (the map unchanged)
             ok, its = self._rescue(h, its)
@@ -739,6 +835,42 @@ class MechanismDynamic(_Border, dynamics.GeneralizedAlphaSolver):
         self.theta3 = self.th_n
         self.set_state_to(self.q_n)
         return ok, its
+
+    def _previous_design_predictor(self, h: float) -> None:
+        """Replace the predictor of the step to :math:`t_{n+1} = t_n + h` (in ``self.x``,
+        ``self.theta3``) by the state of the same instant in the previous design's
+        analysis (:attr:`previous`: ``(times, states, rocker angles)``), corrected by
+        this analysis's deviation from it at :math:`t_n` turned with the coupler:
+        :math:`\\tilde q_{n+1} + R(q_n - \\tilde q_n)`,
+        :math:`\\tilde\\theta_{n+1} + \\theta_n - \\tilde\\theta_n` -- if the previous analysis
+        has both instants and this predictor's bordered residual is the smaller (an
+        optimization's designs change little between its analyses; the time step's
+        equations, and so its converged state, are the same)."""
+        if self.previous is None or not FROM_PREVIOUS["steps"]:
+            return
+        times, states, angles = self.previous
+        tol = 1e-9 * h
+        i = next((k for k, t in enumerate(times) if abs(t - self.t_n) <= tol), None)
+        if i is None or i + 1 >= len(times) or abs(times[i + 1] - (self.t_n + h)) > tol:
+            return
+        t1 = self.t_n + h
+        _, _, norm_rigid = self._border_residual(self._joints_at(self.x, t1, self.theta3),
+                                                 self.theta3)
+        d = (self.q_n.array - states[i]).reshape(-1, 12).copy()
+        theta = angles[i + 1] + self.th_n - angles[i]
+        _move_blocks(d, self._rigid_motion(self.t_n, self.th_n, t1, theta)[0])
+        cand = self.x.copy()
+        cand.array[:] = states[i + 1] + d.reshape(-1)
+        _, _, norm = self._border_residual(self._joints_at(cand, t1, theta), theta)
+        if norm < norm_rigid:
+            cand.copy(self.x)
+            self.theta3 = theta
+        cand.destroy()
+
+    def _joints_at(self, x, t: float, theta3: float):
+        """``x`` with the joints imposed at (t, theta3)."""
+        self._set_joints(x, t, theta3)
+        return x
 
     def _add_elastic_extrapolation(self, x, h: float) -> None:
         """The co-rotated predictor's second part: ``x`` (the state at t_n carried rigidly
@@ -830,6 +962,15 @@ def static_solver(setup, options=None) -> MechanismStatic:
 #: factor 400 above that round-off at the smallest trial step (1/32).
 MERIT_FLOOR = 1e-10
 
+#: :meth:`_Border.adjoint_solve` uses the last factorization (of a Newton solve: made one
+#: iterate before the converged state) only if it was made where the residual norm was
+#: at most this many times the solver's tolerance; otherwise it factorizes at the state.
+#: The adjoint with a tangent made elsewhere is that tangent's: measured on the coarse
+#: RSSR ESL loop (tests/test_esl_reuse.py), the last iterates' factorizations, made at
+#: residuals up to 1e-5 N, moved the design after three iterations by 3e-4 (relative)
+#: against exact adjoints; with this bound the loops with and without stale steps agree.
+ADJOINT_STALENESS = 1e3
+
 #: The time step [s] of the central differences that start a mechanism's dynamics
 #: (:func:`initial_state`); the dynamic adjoint differentiates the same discrete map.
 #: Truncation (:math:`\propto\delta^2`) against the static solves' stopping error (the
@@ -843,30 +984,66 @@ INITIAL_DELTA = 1e-3
 
 
 def initial_state(static: MechanismStatic, program, t0: float, stages,
-                  delta: float | None = None):
+                  delta: float | None = None, warm=None):
     """The start of a mechanism's dynamic analysis: the static equilibrium at t0 (the
     scene's stages on the rigidly placed coupler, the voltage stage ending at Phi(t0)),
     and the velocity and acceleration of the quasi-static motion through it by central
     differences of two more static solves at t0 -+ delta:
     :math:`v_0 = (q_+ - q_-)/2\\delta`, :math:`a_0 = (q_+ - 2q_0 + q_-)/\\delta^2` (the same for
     :math:`\\theta_3`).  Starting on the quasi-static path keeps the start-up transient
-    small.  Returns ``(q0, v0, a0, (th0, w0, b0))`` as local arrays / floats.
+    small.  Returns ``(q0, v0, a0, (th0, w0, b0))`` as local arrays / floats; the negative
+    eigenvalues of the tangent at the equilibrium (its acceptance test) are left in
+    ``static.initial_negatives``.
+
+    ``warm = (q, theta3, negatives)``: the equilibrium at t0 of an earlier design (the
+    last analysis of an optimization).  The equilibrium is then first sought from it in
+    one step at Phi(t0) (:func:`warm_equilibrium`), the stages only if that fails: the
+    same equilibrium (to the Newton tolerance) without the voltage ramp.
     """
     delta = INITIAL_DELTA if delta is None else delta
     with static.factorizing():  # differenced below: the full Newton's stopping points
-        return _initial_state(static, program, t0, stages, delta)
+        negatives = warm_equilibrium(static, program, t0, warm) if warm is not None else None
+        if negatives is None:
+            if warm is not None:
+                static.place(t0, static.mech.rocker_angle(static.mech.crank_angle(t0)))
+            negatives = dynamics.initial_stages(static, stages, program, t0)
+        static.polish()
+        static.initial_negatives = negatives
+        return _initial_motion(static, program, t0, delta)
 
 
-def _initial_state(static: MechanismStatic, program, t0: float, stages, delta: float):
+def warm_equilibrium(static: MechanismStatic, program, t0: float, warm) -> int | None:
+    """The static equilibrium at t0 and Phi(t0) from ``warm = (q, theta3, negatives)``
+    (an equilibrium of an earlier design there) by one Newton solve, accepted as the
+    stages' would be (``newton.run_stage``'s test: det F > 0 at every material point and
+    the tangent's inertia that of the earlier equilibrium; the start itself is no
+    equilibrium of this design, so its inertia is no reference).  Returns the negative
+    eigenvalues, or None (the state is then undefined) if Newton fails or the test does."""
+    q, theta3, negatives = warm
+    static.x.array[:] = q
+    static.theta3, static.time, static._t_done = theta3, t0, t0
+    static.model.voltage.value = program(t0)
+    ok, _, _ = static.solve()
+    if ok:
+        _, negative, failure = newton._acceptance(static, negatives)
+        if failure is None:
+            return negative
+        LOG.debug(f"  initial state from the last design's: {failure}; the stages")
+    else:
+        LOG.debug("  initial state: Newton failed from the last design's; the stages")
+    return None
+
+
+def _initial_motion(static: MechanismStatic, program, t0: float, delta: float):
+    """(q0, v0, a0, (th0, w0, b0)) from the equilibrium at t0 that ``static`` holds."""
     model = static.model
-    dynamics.initial_stages(static, stages, program, t0)
     q0, th0 = static.x.array.copy(), static.theta3
     sols = []
     for t in (t0 - delta, t0 + delta):
         static.x.array[:] = q0
         static.theta3, static._t_done, static.time = th0, t0, t
         model.voltage.value = program(t)
-        ok, _, _ = static.solve()
+        ok = static.solve()[0] and static.polish()
         if not ok:
             raise RuntimeError(f"quasi-static solve at t = {t} s failed (initial velocity)")
         sols.append((static.x.array.copy(), static.theta3))
@@ -892,7 +1069,13 @@ def analyse(setup, keep_states: bool = True, tape=None):
     program = dynamics.program_from_scene(setup.plan)
     t0 = dyn.t_start
     static = static_solver(setup)
-    q0, v0, a0, (th0, w0, b0) = initial_state(static, program, t0, setup.stages)
+    keep = dynamics.kept(setup)  # the last analysis's initial state and steps, or None
+    keep = {} if keep is None else keep
+    q0, v0, a0, (th0, w0, b0) = initial_state(static, program, t0, setup.stages,
+                                              warm=keep.get("mechanism_initial")
+                                              if FROM_PREVIOUS["initial"] else None)
+    if static.initial_negatives is not None:
+        keep["mechanism_initial"] = (q0.copy(), th0, static.initial_negatives)
     params, rayleigh, kv = dynamics.integrator_settings(dyn)
     solver = MechanismDynamic(setup.model, setup.joints, params, program, rayleigh,
                               setup.newton_options, bc_dofs=setup.bc_dofs, kelvin_voigt=kv)
@@ -903,8 +1086,12 @@ def analyse(setup, keep_states: bool = True, tape=None):
     solver.tape = tape  # a dynamic_adjoint.Tape recording the steps, or None
     names = list(setup.probes)
     zero = {name: np.zeros(3) for name in names}
+    solver.previous = keep.get("mechanism_steps")
     traj = dynamics.integrate(solver, dyn.t_end, dyn.dt, setup.probes, zero,
                               keep_states, dyn.max_cuts)
+    if keep_states and dynamics.kept(setup) is not None:
+        keep["mechanism_steps"] = (list(traj.t), [q.copy() for q in traj.q],
+                                   list(traj.extra["theta3"]))
     if names:
         pts = np.array([setup.probes[name] for name in names])
         for k, t in enumerate(traj.t):
