@@ -203,9 +203,10 @@ def test_in_plane_forms_of_the_linear_thickness_strain_are_the_constant_ones():
 
     raw = _raw("planar_dea")
     raw["geometry"]["divisions"] = [6, 6]
-    enhanced = problem.build(scene.validate(raw)).model  # the default plate: its own forms
+    enhanced = problem.build(scene.validate(raw)).model  # the default plate: beta-only forms
     assert enhanced.thickness_strain == "enhanced"
-    assert enhanced.residual_forms("in_plane")[1] is enhanced.residual_form
+    assert enhanced.residual_forms("in_plane")[1] is not enhanced.residual_form
+    assert enhanced.residual_forms("full")[1] is enhanced.residual_form
     raw["plate"]["thickness_strain"] = "linear"
     setup = problem.build(scene.validate(raw))
     space, model = setup.space, setup.model
@@ -260,3 +261,59 @@ def test_in_plane_forms_of_the_linear_thickness_strain_are_the_constant_ones():
     a_con = on_q(fem.form(ufl.derivative(R_ufl, space.w, dw)))
     # (measured 7e-6 of the largest entry: far above the 1e-12 of the identities above)
     assert np.abs(a_lin - a_con).max() > 1e-8 * np.abs(a_lin).max()
+
+
+def test_in_plane_forms_of_the_enhanced_plate_hold_alpha_at_zero():
+    """The default (enhanced) plate on the subspace assembles residuals and tangent
+    actions with alpha held at 0 and beta alone condensed (``PlateModel.residual_forms``,
+    ``forms.IN_PLANE_BETA_ONLY``): at a loaded planar state the condensed alpha is exactly
+    0 and beta is not, the residual equals the model's own to 1e-12 (measured 9e-15), the
+    matrix-free tangent action the assembled (model's) tangent on in-plane directions to
+    1e-12 (measured 7e-14), and the solver uses these forms."""
+    import basix
+    import dolfinx.fem as fem
+    import dolfinx.fem.petsc as fp
+    from petsc4py import PETSc
+
+    raw = _raw("planar_dea")
+    raw["geometry"]["divisions"] = [6, 6]
+    setup = problem.build(scene.validate(raw))
+    space, model = setup.space, setup.model
+    assert space.subspace == "in_plane" and model.thickness_strain == "enhanced"
+    space.set_affine(np.diag([2.0, 2.0, 0.25]))
+    solver = newton.NewtonSolver(model, setup.bc_dofs)
+    R_ufl, R_form = model.residual_forms("in_plane")
+    assert solver.residual_form is R_form and R_form is not model.residual_form
+    rng = np.random.default_rng(1)
+    free = np.setdiff1d(np.arange(len(solver.x.array)), solver.bc_local)  # in-plane DOFs
+    solver.x.array[free] += 1e-4 * rng.standard_normal(len(free))  # a planar state
+    solver._sync(solver.x)
+    model.voltage.value = 4000.0
+
+    pts, _ = basix.make_quadrature(setup.mesh.basix_cell(), model.quadrature_degree)
+    cells = np.arange(setup.mesh.topology.index_map(2).size_local, dtype=np.int32)
+    alpha = fem.Expression(model.thickness_parameter, pts).eval(setup.mesh, cells)
+    beta = fem.Expression(model.mean_thickness_parameter, pts).eval(setup.mesh, cells)
+    assert np.abs(alpha).max() == 0.0 and np.abs(beta).max() > 1e-6
+
+    def on_q(form):
+        b = fp.assemble_vector(form)
+        b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        out = solver.x.duplicate()
+        space.restrict_vector(b, out)
+        b.destroy()
+        return out.array.copy()
+
+    r_model, r_sub = on_q(model.residual_form), on_q(R_form)
+    scale = np.abs(r_model).max()
+    assert scale > 1e-3  # a loaded state, not an equilibrium
+    assert np.abs(r_model - r_sub).max() <= 1e-12 * scale
+
+    K = solver.tangent()  # the model's tangent (2 x 2 condensation), in-plane block
+    v = solver.x.duplicate()
+    v.array[:] = 0.0
+    v.array[free] = rng.standard_normal(len(free))
+    y1, y2 = v.duplicate(), v.duplicate()
+    K.mult(v, y1)
+    solver.apply_tangent(v, y2)
+    assert (y1 - y2).norm() <= 1e-12 * y1.norm()

@@ -28,6 +28,11 @@ import ufl
 
 from dea_fenicsx.physics import jit, kinematics, loads, material
 
+#: Whether the enhanced plate (``thickness_strain = 'enhanced'``, two or more thickness
+#: points) on the in-plane subspace assembles residuals and tangent actions with alpha
+#: held at 0 and beta alone condensed (:meth:`PlateModel.residual_forms`).
+IN_PLANE_BETA_ONLY = True
+
 # the modules whose classes dispatch by functools.singledispatchmethod (UFL's DAG
 # traversers: every derivative and form compilation; FFCx's code formatter)
 _DISPATCHING_MODULES = ("ufl.corealg.dag_traverser", "ufl.algorithms.apply_derivatives",
@@ -289,26 +294,9 @@ class PlateModel:
         thickness stretch)."""
         import dolfinx.fem as fem
 
-        law, mu, bulk, eps = self.material.law, self._mu, self._bulk, self._eps
         rule = kinematics.thickness_rule(self.H, self.thickness_points)
-        inv = [kinematics.thickness_invariants(r0, d, z) for z, _ in rule]
         mean = self.thickness_strain == "enhanced"  # the constant-in-z parameter beta too
-
-        def parts(alpha, beta=0.0):
-            W_el = W_es = 0
-            for (z, wz), (a, dd, J0, area2) in zip(rule, inv, strict=True):
-                t = 1 + beta + z * alpha
-                J = t * J0
-                W_el += wz * material.neo_hookean_invariants(a + t * t * dd, J, mu, bulk, law)
-                W_es += wz * material.electrostatic_enthalpy_invariants(area2, J, eps, e_nom)
-            if mean:
-                W_el += self.H * mu / 2 * beta * beta
-            return W_el, W_es
-
-        def total(*params):
-            W_el, W_es = parts(*params)
-            return W_el + h_e * W_es
-
+        parts, total = self._thickness_densities(r0, d, h_e, e_nom)
         dg0 = fem.functionspace(self.space.mesh, ("DG", 0))
         linear = len(rule) > 1  # with one point (z = 0) alpha does nothing: beta alone
         if mean and linear:
@@ -334,6 +322,34 @@ class PlateModel:
         self._detF = det_F
         self._held = ([h for h, _ in pairs], [v for _, v in pairs], total(held_a, held_b))
         return parts(held_a, held_b)
+
+    def _thickness_densities(self, r0, d, h_e, e_nom):
+        """``(parts, total)`` of :meth:`_enhanced_energy`: ``parts(alpha, beta)`` the elastic
+        and electrostatic densities :math:`\\sum_g w_g W_m`, :math:`\\sum_g w_g \\Omega_e` at
+        the thickness stretch :math:`t = 1 + \\beta + z_g\\alpha` (with the stabilization
+        :math:`H\\mu\\beta^2/2` of ``thickness_strain = 'enhanced'``), ``total`` their sum
+        weighted by the electrode indicator ``h_e``."""
+        law, mu, bulk, eps = self.material.law, self._mu, self._bulk, self._eps
+        rule = kinematics.thickness_rule(self.H, self.thickness_points)
+        inv = [kinematics.thickness_invariants(r0, d, z) for z, _ in rule]
+        mean = self.thickness_strain == "enhanced"
+
+        def parts(alpha, beta=0.0):
+            W_el = W_es = 0
+            for (z, wz), (a, dd, J0, area2) in zip(rule, inv, strict=True):
+                t = 1 + beta + z * alpha
+                J = t * J0
+                W_el += wz * material.neo_hookean_invariants(a + t * t * dd, J, mu, bulk, law)
+                W_es += wz * material.electrostatic_enthalpy_invariants(area2, J, eps, e_nom)
+            if mean:
+                W_el += self.H * mu / 2 * beta * beta
+            return W_el, W_es
+
+        def total(*params):
+            W_el, W_es = parts(*params)
+            return W_el + h_e * W_es
+
+        return parts, total
 
     def _condensation(self, dx, v, du):
         """The static-condensation term :math:`E_{wp}[v]^T E_{pp}^{-1} E_{pw}[\\delta w]` of
@@ -375,24 +391,46 @@ class PlateModel:
         vanishes for in-plane directions (an in-plane variation keeps the state planar, so
         :math:`E_\\alpha` stays 0).  The constant-strain kernels skip the unrolled
         condensation (measured 0.60 against 0.90 ms per residual and 1.66 against 2.46 ms
-        per tangent action at 20 x 20 ANCF).  Not for ``thickness_strain = 'enhanced'``: its
-        constant-in-z :math:`\\beta` is not 0 on a planar state (it takes up the pointwise
-        plane-stress misfit), so that plate keeps its own forms.  The out-of-plane block,
+        per tangent action at 20 x 20 ANCF).  For ``thickness_strain = 'enhanced'`` (the
+        default) the constant-in-z :math:`\\beta` is not 0 on a planar state (it takes up
+        the pointwise plane-stress misfit), but :math:`\\alpha` is, by the same symmetry, and
+        its couplings :math:`E_\\alpha`, :math:`E_{\\alpha\\beta}` vanish exactly: the 2 x 2
+        Newton of :func:`material.condensed_thickness_parameters` leaves :math:`\\alpha = 0`
+        and takes :math:`\\beta` by :math:`E_\\beta/E_{\\beta\\beta}` steps.  So there the
+        forms hold :math:`\\alpha = 0` and condense :math:`\\beta` alone by its scalar Newton
+        (``IN_PLANE_BETA_ONLY``; the same residual and in-plane tangent to round-off, and the
+        tangent action no longer differentiates the 2 x 2 iteration).  The out-of-plane block,
         where the two differ, keeps the model's ``tangent_form`` (the inertia of
         ``kinematics.PlateSpace.frozen_negative_eigenvalues``).  Elsewhere: the model's
         own ``_R_ufl`` and ``residual_form``.  Compiled on first use.
         ``tests/test_subspace.py`` checks the identity on a planar state."""
 
-        if subspace != "in_plane" or not self._enhanced or self.thickness_strain != "linear":
+        beta_only = (self.thickness_strain == "enhanced" and self.thickness_points > 1
+                     and IN_PLANE_BETA_ONLY)
+        if subspace != "in_plane" or not self._enhanced or not (
+                self.thickness_strain == "linear" or beta_only):
             return self._R_ufl, self.residual_form
         cached = getattr(self, "_in_plane_residual", None)
         if cached is None:
             r0, d = self.space.fields
-            W_el, W_es = self._constant_energy(r0, d, self.voltage / self.H)
+            e_nom = self.voltage / self.H
             dx = ufl.Measure("dx", domain=self.space.mesh,
                              metadata={"quadrature_degree": self.quadrature_degree})
-            Pi = (W_el + self.indicator * W_es) * dx - self._ext_ufl
-            R = ufl.derivative(Pi, self.space.w, ufl.TestFunction(self.space.W))
+            v = ufl.TestFunction(self.space.W)
+            if beta_only:  # alpha = 0 exactly: beta alone, condensed by its scalar Newton
+                import dolfinx.fem as fem
+
+                parts, total = self._thickness_densities(r0, d, self.indicator, e_nom)
+                beta = material.condensed_thickness_parameter(
+                    lambda b: total(0.0, b), material.MEAN_THICKNESS_ITERATIONS)
+                held = fem.Function(fem.functionspace(self.space.mesh, ("DG", 0)))
+                W_el, W_es = parts(0.0, held)
+                Pi = (W_el + self.indicator * W_es) * dx - self._ext_ufl
+                R = ufl.replace(ufl.derivative(Pi, self.space.w, v), {held: beta})
+            else:
+                W_el, W_es = self._constant_energy(r0, d, e_nom)
+                Pi = (W_el + self.indicator * W_es) * dx - self._ext_ufl
+                R = ufl.derivative(Pi, self.space.w, v)
             cached = self._in_plane_residual = (R, jit.form(R))
         return cached
 
