@@ -151,6 +151,9 @@ class RBFLevelSet:
         self.spacing = min((xmax - xmin) / nx, (ymax - ymin) / ny)
         self.G = self.basis(self.knots)
         self._lu = None
+        # an MPI communicator (anything with size, rank and allgather) over which
+        # gradient_norm shares its points, or None: every process evaluates all of them
+        self.comm = None
 
     def basis(self, points: np.ndarray) -> np.ndarray:
         """:math:`g_j(p_k)` for points ``(n, 2)``: an (n, N) matrix."""
@@ -206,16 +209,34 @@ class RBFLevelSet:
                       chunk: int = 4_000_000) -> np.ndarray:
         """:math:`|\\nabla\\varphi(p_k)|` in blocks: with :math:`w_j = 1/g_j(p)`,
         :math:`\\nabla\\varphi(p) = p\\sum_j \\alpha_j w_j - \\sum_j \\alpha_j w_j x_j`
-        (two matrix-vector products with one (n, N) matrix instead of an (n, N, 2) array)."""
+        (two matrix-vector products with one (n, N) matrix instead of an (n, N, 2) array).
+        With :attr:`comm` of several processes each evaluates a share of the points and
+        all receive the whole result."""
+        comm = self.comm
+        if comm is not None and comm.size > 1 and len(points) >= comm.size:
+            part = np.array_split(np.arange(len(points)), comm.size)[comm.rank]
+            mine = self._gradient_norm(alpha, points[part], chunk)
+            return np.concatenate(comm.allgather(mine))
+        return self._gradient_norm(alpha, points, chunk)
+
+    def _gradient_norm(self, alpha: np.ndarray, points: np.ndarray,
+                       chunk: int = 4_000_000) -> np.ndarray:
         out = np.empty(len(points))
         step = max(1, chunk // len(self.knots))
         xk = self.knots
-        ax = alpha[:, None] * xk  # (N, 2)
+        rhs = np.column_stack([alpha, alpha[:, None] * xk])  # (N, 3): alpha, alpha x_j
+        xk2 = (xk**2).sum(1)[None, :]
         for s in range(0, len(points), step):
             p = points[s:s + step]
-            d2 = (p**2).sum(1)[:, None] + (xk**2).sum(1)[None, :] - 2.0 * (p @ xk.T)
-            w = 1.0 / np.sqrt(np.maximum(d2, 0.0) + self.c**2)
-            g = p * (w @ alpha)[:, None] - w @ ax
+            w = p @ (-2.0 * xk.T)  # |p - x|^2, then 1/g in place (one (n, N) array)
+            w += xk2
+            w += (p**2).sum(1)[:, None]
+            np.maximum(w, 0.0, out=w)
+            w += self.c**2
+            np.sqrt(w, out=w)
+            np.divide(1.0, w, out=w)
+            sw = w @ rhs
+            g = p * sw[:, :1] - sw[:, 1:]
             out[s:s + step] = np.hypot(g[:, 0], g[:, 1])
         return out
 
@@ -225,8 +246,13 @@ class RBFLevelSet:
         if getattr(self, "_Gxy", None) is None:
             dG = self.gradient_basis(self.knots)
             self._Gxy = (np.ascontiguousarray(dG[..., 0]), np.ascontiguousarray(dG[..., 1]))
+        last = getattr(self, "_slope_last", None)  # (the update asks 2-3 times per alpha)
+        if last is not None and np.array_equal(last[0], alpha):
+            return last[1].copy()
         gx, gy = self._Gxy
-        return np.hypot(gx @ alpha, gy @ alpha)
+        slope = np.hypot(gx @ alpha, gy @ alpha)
+        self._slope_last = (np.array(alpha, dtype=float, copy=True), slope)
+        return slope.copy()
 
     def _fine_grid(self, refine: int):
         """The knot grid refined ``refine`` times: its lines (fx, fy), the FFT size and

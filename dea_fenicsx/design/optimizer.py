@@ -96,6 +96,7 @@ class Optimizer:
         div = ls.knots
         spacing = min((box[2] - box[0]) / div[0], (box[3] - box[1]) / div[1])
         self.rbf = levelset.RBFLevelSet(box, div, c if c > 0 else spacing)
+        self.rbf.comm = self.comm  # (the front statistics share their points)
         V = model.V_phi
         self.n_owned = V.dofmap.index_map.size_local
         self.vertices = V.tabulate_dof_coordinates()[: self.n_owned, :2] * lam  # frame coords
