@@ -294,7 +294,11 @@ def test_in_plane_forms_of_the_enhanced_plate_hold_alpha_at_zero():
     cells = np.arange(setup.mesh.topology.index_map(2).size_local, dtype=np.int32)
     alpha = fem.Expression(model.thickness_parameter, pts).eval(setup.mesh, cells)
     beta = fem.Expression(model.mean_thickness_parameter, pts).eval(setup.mesh, cells)
-    assert np.abs(alpha).max() == 0.0 and np.abs(beta).max() > 1e-6
+    assert np.abs(alpha).max() == 0.0 and np.abs(beta).max() > 1e-2
+    # beta of the in-plane forms (its scalar Newton) is the model's (the 2 x 2 one) to
+    # round-off
+    beta_in = fem.Expression(model._in_plane_parts["beta"], pts).eval(setup.mesh, cells)
+    assert np.abs(beta_in - beta).max() <= 1e-14
 
     def on_q(form):
         b = fp.assemble_vector(form)
@@ -317,3 +321,4 @@ def test_in_plane_forms_of_the_enhanced_plate_hold_alpha_at_zero():
     K.mult(v, y1)
     solver.apply_tangent(v, y2)
     assert (y1 - y2).norm() <= 1e-12 * y1.norm()
+

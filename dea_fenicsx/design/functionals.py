@@ -109,9 +109,11 @@ class Sensitivity:
         md = {"quadrature_degree": model.quadrature_degree}
         dx = ufl.Measure("dx", domain=space.mesh, metadata=md)
         w = space.w
-        mixed = ufl.derivative(ufl.derivative(model._Pi_ufl, w, self.lam_b), model.phi, psi)
+        # (on the in-plane subspace the enhanced plate's beta-only energy: model.energy_ufl)
+        Pi, W_es = model.energy_ufl(space.subspace)
+        mixed = ufl.derivative(ufl.derivative(Pi, w, self.lam_b), model.phi, psi)
         self.mixed_form = jit.form(mixed)
-        density = ufl.derivative(model._W_es_ufl, w, self.lam_b)
+        density = ufl.derivative(W_es, w, self.lam_b)
         self.density_form = jit.form(density * psi * dx)
         self.mass_form = jit.form(psi * dx)
         h_s = forms.heaviside(model.phi, model.heaviside_width, model.heaviside_floor)

@@ -398,8 +398,13 @@ class PlateModel:
         Newton of :func:`material.condensed_thickness_parameters` leaves :math:`\\alpha = 0`
         and takes :math:`\\beta` by :math:`E_\\beta/E_{\\beta\\beta}` steps.  So there the
         forms hold :math:`\\alpha = 0` and condense :math:`\\beta` alone by its scalar Newton
-        (``IN_PLANE_BETA_ONLY``; the same residual and in-plane tangent to round-off, and the
-        tangent action no longer differentiates the 2 x 2 iteration).  The out-of-plane block,
+        (``IN_PLANE_BETA_ONLY``): the same :math:`\\beta`, residual and in-plane tangent to
+        round-off, and the tangent action no longer differentiates the 2 x 2 iteration (at
+        40 x 40: 8.4 against 10.7 ms per action, 3.7 against 4.5 ms per residual).  (Tried:
+        the scalar Newton from the incompressible start :math:`(1+\\beta)J_0 = 1` in 3 steps,
+        the same :math:`\\beta` to 3e-16 and 7.7 ms per action; but beyond a pull-in limit its
+        Newton trials reached states whose tangent MUMPS could not factorize, where the
+        start from 0 fails cleanly.)  The out-of-plane block,
         where the two differ, keeps the model's ``tangent_form`` (the inertia of
         ``kinematics.PlateSpace.frozen_negative_eigenvalues``).  Elsewhere: the model's
         own ``_R_ufl`` and ``residual_form``.  Compiled on first use.
@@ -427,12 +432,26 @@ class PlateModel:
                 W_el, W_es = parts(0.0, held)
                 Pi = (W_el + self.indicator * W_es) * dx - self._ext_ufl
                 R = ufl.replace(ufl.derivative(Pi, self.space.w, v), {held: beta})
+                self._in_plane_parts = {"Pi": ufl.replace(Pi, {held: beta}),
+                                        "W_es": ufl.replace(W_es, {held: beta}),
+                                        "beta": beta}
             else:
                 W_el, W_es = self._constant_energy(r0, d, e_nom)
                 Pi = (W_el + self.indicator * W_es) * dx - self._ext_ufl
                 R = ufl.derivative(Pi, self.space.w, v)
             cached = self._in_plane_residual = (R, jit.form(R))
         return cached
+
+    def energy_ufl(self, subspace: str = "full"):
+        """(UFL :math:`\\Pi`, UFL electrostatic density :math:`\\sum_g w_g\\Omega_e`) of the
+        forms of :meth:`residual_forms` on ``subspace``: the beta-only ones of the enhanced
+        plate on the in-plane subspace (equal there to round-off, and cheaper to
+        differentiate: the design sensitivities), else the model's own."""
+        R_ufl, _ = self.residual_forms(subspace)
+        parts = getattr(self, "_in_plane_parts", None)
+        if parts is None or R_ufl is self._R_ufl or subspace != "in_plane":
+            return self._Pi_ufl, self._W_es_ufl
+        return parts["Pi"], parts["W_es"]
 
     @property
     def energy_forms(self) -> dict:
@@ -493,12 +512,21 @@ class PlateModel:
         from mpi4py import MPI
 
         msh = self.space.mesh
-        if self._min_J_expr is None:
+        subspace = self.space.subspace
+        if self._min_J_expr is None or self._min_J_expr[2] != subspace:
             z = fem.Constant(msh, 0.0)
-            J = self._detF(z)
+            self.residual_forms(subspace)
+            parts = getattr(self, "_in_plane_parts", None)
+            if subspace == "in_plane" and parts is not None:
+                # the beta-only forms' det F (alpha = 0 on the subspace): the same values
+                r0, d = self.space.fields
+                J0 = kinematics.thickness_invariants(r0, d, z)[2]
+                J = ufl.conditional(ufl.gt(J0, 0), (1 + parts["beta"]) * J0, J0)
+            else:
+                J = self._detF(z)
             pts, _ = basix.make_quadrature(msh.basix_cell(), self.quadrature_degree)
-            self._min_J_expr = (fem.Expression(J, pts), z)
-        expr, z = self._min_J_expr
+            self._min_J_expr = (fem.Expression(J, pts), z, subspace)
+        expr, z, _ = self._min_J_expr
         n_cells = msh.topology.index_map(msh.topology.dim).size_local
         cells = np.arange(n_cells, dtype=np.int32)
         local = np.inf
