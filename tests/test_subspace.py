@@ -187,30 +187,22 @@ def test_choice_in_results_and_log(caplog):
         assert json.loads(json.dumps(record))["solver"]["subspace"] == expected
 
 
-def test_in_plane_forms_of_the_linear_thickness_strain_are_the_constant_ones():
-    """On the subspace the solver assembles residuals and tangent actions from the
-    constant-thickness-strain energy (``PlateModel.residual_forms``): at a planar state the
-    condensed thickness parameter is exactly 0, the residual equals the linear-strain
-    model's to 1e-12 (its out-of-plane rows vanish), the matrix-free in-plane tangent the
-    assembled one (the model's linear-strain tangent, kept for the out-of-plane block);
-    along an out-of-plane direction the two energies' tangents do differ (the static
-    condensation), which is why the inertia keeps the model's form."""
+def _loaded_planar_state(thickness_strain: str):
+    """A 6 x 6 planar DEA on its subspace at a loaded planar state (4 kV, the in-plane DOFs
+    perturbed): (setup, solver, the in-plane residual form, the free DOFs, a random
+    generator, the condensed parameters at the quadrature points (a function of a UFL
+    expression), and ``on_q(form)``: a vector form assembled and restricted to Q)."""
     import basix
     import dolfinx.fem as fem
     import dolfinx.fem.petsc as fp
-    import ufl
     from petsc4py import PETSc
 
     raw = _raw("planar_dea")
     raw["geometry"]["divisions"] = [6, 6]
-    enhanced = problem.build(scene.validate(raw)).model  # the default plate: beta-only forms
-    assert enhanced.thickness_strain == "enhanced"
-    assert enhanced.residual_forms("in_plane")[1] is not enhanced.residual_form
-    assert enhanced.residual_forms("full")[1] is enhanced.residual_form
-    raw["plate"]["thickness_strain"] = "linear"
+    raw["plate"]["thickness_strain"] = thickness_strain
     setup = problem.build(scene.validate(raw))
     space, model = setup.space, setup.model
-    assert space.subspace == "in_plane" and model.thickness_strain == "linear"
+    assert space.subspace == "in_plane" and model.thickness_strain == thickness_strain
     space.set_affine(np.diag([2.0, 2.0, 0.25]))
     solver = newton.NewtonSolver(model, setup.bc_dofs)
     R_ufl, R_form = model.residual_forms("in_plane")
@@ -221,11 +213,11 @@ def test_in_plane_forms_of_the_linear_thickness_strain_are_the_constant_ones():
     solver.x.array[free] += 1e-4 * rng.standard_normal(len(free))  # a planar state
     solver._sync(solver.x)
     model.voltage.value = 4000.0
-
     pts, _ = basix.make_quadrature(setup.mesh.basix_cell(), model.quadrature_degree)
     cells = np.arange(setup.mesh.topology.index_map(2).size_local, dtype=np.int32)
-    alpha = fem.Expression(model.thickness_parameter, pts).eval(setup.mesh, cells)
-    assert np.abs(alpha).max() == 0.0
+
+    def at_points(expr):
+        return fem.Expression(expr, pts).eval(setup.mesh, cells)
 
     def on_q(form):
         b = fp.assemble_vector(form)
@@ -234,6 +226,30 @@ def test_in_plane_forms_of_the_linear_thickness_strain_are_the_constant_ones():
         space.restrict_vector(b, out)
         b.destroy()
         return out.array.copy()
+
+    return setup, solver, (R_ufl, R_form), free, rng, at_points, on_q
+
+
+def test_in_plane_forms_of_the_linear_thickness_strain_are_the_constant_ones():
+    """On the subspace the solver assembles residuals and tangent actions from the
+    constant-thickness-strain energy (``PlateModel.residual_forms``): at a planar state the
+    condensed thickness parameter is exactly 0, the residual equals the linear-strain
+    model's to 1e-12 (its out-of-plane rows vanish), the matrix-free in-plane tangent the
+    assembled one (the model's linear-strain tangent, kept for the out-of-plane block);
+    along an out-of-plane direction the two energies' tangents do differ (the static
+    condensation), which is why the inertia keeps the model's form."""
+    import dolfinx.fem as fem
+    import ufl
+
+    raw = _raw("planar_dea")
+    raw["geometry"]["divisions"] = [6, 6]
+    enhanced = problem.build(scene.validate(raw)).model  # the default plate: beta-only forms
+    assert enhanced.thickness_strain == "enhanced"
+    assert enhanced.residual_forms("in_plane")[1] is not enhanced.residual_form
+    setup, solver, (R_ufl, R_form), free, rng, at_points, on_q = \
+        _loaded_planar_state("linear")
+    space, model = setup.space, setup.model
+    assert np.abs(at_points(model.thickness_parameter)).max() == 0.0
 
     r_lin, r_con = on_q(model.residual_form), on_q(R_form)
     scale = np.abs(r_lin).max()
@@ -270,43 +286,15 @@ def test_in_plane_forms_of_the_enhanced_plate_hold_alpha_at_zero():
     0 and beta is not, the residual equals the model's own to 1e-12 (measured 9e-15), the
     matrix-free tangent action the assembled (model's) tangent on in-plane directions to
     1e-12 (measured 7e-14), and the solver uses these forms."""
-    import basix
-    import dolfinx.fem as fem
-    import dolfinx.fem.petsc as fp
-    from petsc4py import PETSc
-
-    raw = _raw("planar_dea")
-    raw["geometry"]["divisions"] = [6, 6]
-    setup = problem.build(scene.validate(raw))
-    space, model = setup.space, setup.model
-    assert space.subspace == "in_plane" and model.thickness_strain == "enhanced"
-    space.set_affine(np.diag([2.0, 2.0, 0.25]))
-    solver = newton.NewtonSolver(model, setup.bc_dofs)
-    R_ufl, R_form = model.residual_forms("in_plane")
-    assert solver.residual_form is R_form and R_form is not model.residual_form
-    rng = np.random.default_rng(1)
-    free = np.setdiff1d(np.arange(len(solver.x.array)), solver.bc_local)  # in-plane DOFs
-    solver.x.array[free] += 1e-4 * rng.standard_normal(len(free))  # a planar state
-    solver._sync(solver.x)
-    model.voltage.value = 4000.0
-
-    pts, _ = basix.make_quadrature(setup.mesh.basix_cell(), model.quadrature_degree)
-    cells = np.arange(setup.mesh.topology.index_map(2).size_local, dtype=np.int32)
-    alpha = fem.Expression(model.thickness_parameter, pts).eval(setup.mesh, cells)
-    beta = fem.Expression(model.mean_thickness_parameter, pts).eval(setup.mesh, cells)
+    setup, solver, (_, R_form), free, rng, at_points, on_q = _loaded_planar_state("enhanced")
+    model = setup.model
+    alpha = at_points(model.thickness_parameter)
+    beta = at_points(model.mean_thickness_parameter)
     assert np.abs(alpha).max() == 0.0 and np.abs(beta).max() > 1e-2
     # beta of the in-plane forms (its scalar Newton) is the model's (the 2 x 2 one) to
     # round-off
-    beta_in = fem.Expression(model._in_plane_parts["beta"], pts).eval(setup.mesh, cells)
+    beta_in = at_points(model._in_plane_parts["beta"])
     assert np.abs(beta_in - beta).max() <= 1e-14
-
-    def on_q(form):
-        b = fp.assemble_vector(form)
-        b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-        out = solver.x.duplicate()
-        space.restrict_vector(b, out)
-        b.destroy()
-        return out.array.copy()
 
     r_model, r_sub = on_q(model.residual_form), on_q(R_form)
     scale = np.abs(r_model).max()
