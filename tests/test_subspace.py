@@ -293,7 +293,7 @@ def test_in_plane_forms_of_the_enhanced_plate_hold_alpha_at_zero():
     assert np.abs(alpha).max() == 0.0 and np.abs(beta).max() > 1e-2
     # beta of the in-plane forms (its scalar Newton) is the model's (the 2 x 2 one) to
     # round-off
-    beta_in = at_points(model._in_plane_parts["beta"])
+    beta_in = at_points(model._in_plane_beta_only()["beta"])
     assert np.abs(beta_in - beta).max() <= 1e-14
 
     r_model, r_sub = on_q(model.residual_form), on_q(R_form)

@@ -171,10 +171,10 @@ class StateMap:
             raise RuntimeError("adjoint_solve before a forward_solve")
         # a solve that needed no iteration left no factorization of this state
         case = self._case
-        n = len(self.solver.x.array)
         if self.solver.reuse is None:
             self.sens.adjoint(self.solver, dJdq, refactor=self._its == 0)
             return
+        n = len(self.solver.x.array)
         if self.early_refactor:  # a factorization due after the adjoint: before it
             self.solver.reuse.refactor_if_due()
         self.sens.adjoint(self.solver, dJdq, guess=case.lam)

@@ -77,6 +77,16 @@ for _name in _DISPATCHING_MODULES:
 release_dispatch_caches()
 
 
+def _thickness_det_F(r0, d, alpha, beta):
+    """``det_F(z)``: :math:`J = t J_0` at the thickness stretch :math:`t = 1 + \\beta +
+    z\\alpha` (UFL); an inverted point (:math:`J_0 \\le 0`, the condensed parameters NaN
+    there) reports :math:`J_0`."""
+    def det_F(z):
+        J0 = kinematics.thickness_invariants(r0, d, z)[2]
+        return ufl.conditional(ufl.gt(J0, 0), (1 + beta + z * alpha) * J0, J0)
+    return det_F
+
+
 def heaviside(phi, width, floor=0.0):
     """UFL smoothed Heaviside :math:`H_s(\\varphi)` of half-width ``width`` and floor ``floor``."""
     s = phi / width
@@ -315,11 +325,7 @@ class PlateModel:
         self.thickness_residual = ufl.diff(total(av, bv), av) if linear else None
         self.mean_thickness_residual = ufl.diff(total(av, bv), bv) if mean else None
 
-        def det_F(z):  # J = t J0; an inverted point (J0 <= 0, alpha NaN there) reports J0
-            J0 = kinematics.thickness_invariants(r0, d, z)[2]
-            return ufl.conditional(ufl.gt(J0, 0), (1 + beta + z * alpha) * J0, J0)
-
-        self._detF = det_F
+        self._detF = _thickness_det_F(r0, d, alpha, beta)
         self._held = ([h for h, _ in pairs], [v for _, v in pairs], total(held_a, held_b))
         return parts(held_a, held_b)
 
@@ -410,36 +416,53 @@ class PlateModel:
         own ``_R_ufl`` and ``residual_form``.  Compiled on first use.
         ``tests/test_subspace.py`` checks the identity on a planar state."""
 
-        beta_only = (self.thickness_strain == "enhanced" and self.thickness_points > 1
-                     and IN_PLANE_BETA_ONLY)
-        if subspace != "in_plane" or not self._enhanced or not (
-                self.thickness_strain == "linear" or beta_only):
+        if subspace != "in_plane" or not self._enhanced:
+            return self._R_ufl, self.residual_form
+        beta_only = self._in_plane_beta_only()
+        if beta_only is None and self.thickness_strain != "linear":
             return self._R_ufl, self.residual_form
         cached = getattr(self, "_in_plane_residual", None)
         if cached is None:
-            r0, d = self.space.fields
-            e_nom = self.voltage / self.H
-            dx = ufl.Measure("dx", domain=self.space.mesh,
-                             metadata={"quadrature_degree": self.quadrature_degree})
-            v = ufl.TestFunction(self.space.W)
-            if beta_only:  # alpha = 0 exactly: beta alone, condensed by its scalar Newton
-                import dolfinx.fem as fem
-
-                parts, total = self._thickness_densities(r0, d, self.indicator, e_nom)
-                beta = material.condensed_thickness_parameter(
-                    lambda b: total(0.0, b), material.MEAN_THICKNESS_ITERATIONS)
-                held = fem.Function(fem.functionspace(self.space.mesh, ("DG", 0)))
-                W_el, W_es = parts(0.0, held)
-                Pi = (W_el + self.indicator * W_es) * dx - self._ext_ufl
-                R = ufl.replace(ufl.derivative(Pi, self.space.w, v), {held: beta})
-                self._in_plane_parts = {"Pi": ufl.replace(Pi, {held: beta}),
-                                        "W_es": ufl.replace(W_es, {held: beta}),
-                                        "beta": beta}
+            if beta_only is not None:
+                R = beta_only["R"]
             else:
-                W_el, W_es = self._constant_energy(r0, d, e_nom)
-                Pi = (W_el + self.indicator * W_es) * dx - self._ext_ufl
-                R = ufl.derivative(Pi, self.space.w, v)
+                r0, d = self.space.fields
+                W_el, W_es = self._constant_energy(r0, d, self.voltage / self.H)
+                Pi = (W_el + self.indicator * W_es) * self._dx() - self._ext_ufl
+                R = ufl.derivative(Pi, self.space.w, ufl.TestFunction(self.space.W))
             cached = self._in_plane_residual = (R, jit.form(R))
+        return cached
+
+    def _dx(self):
+        return ufl.Measure("dx", domain=self.space.mesh,
+                           metadata={"quadrature_degree": self.quadrature_degree})
+
+    def _in_plane_beta_only(self) -> dict | None:
+        """The UFL of the enhanced plate on the in-plane subspace with alpha held at 0 and
+        beta condensed alone (:meth:`residual_forms`): ``R``, ``Pi``, ``W_es`` (the
+        electrostatic density) and ``beta``, built on first use (nothing compiled); None
+        where they do not apply (another thickness strain, one thickness point, or
+        ``IN_PLANE_BETA_ONLY`` off)."""
+        if not (self._enhanced and self.thickness_strain == "enhanced"
+                and self.thickness_points > 1 and IN_PLANE_BETA_ONLY):
+            return None
+        cached = getattr(self, "_beta_only_ufl", None)
+        if cached is None:
+            import dolfinx.fem as fem
+
+            r0, d = self.space.fields
+            parts, total = self._thickness_densities(r0, d, self.indicator,
+                                                     self.voltage / self.H)
+            beta = material.condensed_thickness_parameter(
+                lambda b: total(0.0, b), material.MEAN_THICKNESS_ITERATIONS)
+            held = fem.Function(fem.functionspace(self.space.mesh, ("DG", 0)))
+            W_el, W_es = parts(0.0, held)
+            Pi = (W_el + self.indicator * W_es) * self._dx() - self._ext_ufl
+            R = ufl.derivative(Pi, self.space.w, ufl.TestFunction(self.space.W))
+            cached = self._beta_only_ufl = {
+                **{k: ufl.replace(f, {held: beta})
+                   for k, f in (("R", R), ("Pi", Pi), ("W_es", W_es))},
+                "beta": beta, "det_F": _thickness_det_F(r0, d, 0.0, beta)}
         return cached
 
     def energy_ufl(self, subspace: str = "full"):
@@ -447,11 +470,10 @@ class PlateModel:
         forms of :meth:`residual_forms` on ``subspace``: the beta-only ones of the enhanced
         plate on the in-plane subspace (equal there to round-off, and cheaper to
         differentiate: the design sensitivities), else the model's own."""
-        R_ufl, _ = self.residual_forms(subspace)
-        parts = getattr(self, "_in_plane_parts", None)
-        if parts is None or R_ufl is self._R_ufl or subspace != "in_plane":
+        beta_only = self._in_plane_beta_only() if subspace == "in_plane" else None
+        if beta_only is None:
             return self._Pi_ufl, self._W_es_ufl
-        return parts["Pi"], parts["W_es"]
+        return beta_only["Pi"], beta_only["W_es"]
 
     @property
     def energy_forms(self) -> dict:
@@ -515,15 +537,10 @@ class PlateModel:
         subspace = self.space.subspace
         if self._min_J_expr is None or self._min_J_expr[2] != subspace:
             z = fem.Constant(msh, 0.0)
-            self.residual_forms(subspace)
-            parts = getattr(self, "_in_plane_parts", None)
-            if subspace == "in_plane" and parts is not None:
-                # the beta-only forms' det F (alpha = 0 on the subspace): the same values
-                r0, d = self.space.fields
-                J0 = kinematics.thickness_invariants(r0, d, z)[2]
-                J = ufl.conditional(ufl.gt(J0, 0), (1 + parts["beta"]) * J0, J0)
-            else:
-                J = self._detF(z)
+            # on the in-plane subspace the beta-only forms' det F (alpha = 0 there): the
+            # same values, cheaper
+            beta_only = self._in_plane_beta_only() if subspace == "in_plane" else None
+            J = (self._detF if beta_only is None else beta_only["det_F"])(z)
             pts, _ = basix.make_quadrature(msh.basix_cell(), self.quadrature_degree)
             self._min_J_expr = (fem.Expression(J, pts), z, subspace)
         expr, z, _ = self._min_J_expr

@@ -61,7 +61,9 @@ LOG = logging.getLogger(__name__)  # progress at INFO (the CLI shows it, rank 0)
 #: mass matrix, SNES, the kept factorization's objects) is built again, and a
 #: design-independent initial state (no voltage in any static stage) is solved once.
 #: False builds everything anew for every analysis (as before; ``demos/bench_esl.py``).
-#: (A mechanism's analysis, :func:`mechanism.analyse`, builds its solvers anew.)
+#: (A mechanism's analysis, :func:`mechanism.analyse`, builds its solvers anew, but
+#: keeps here the last analysis's initial equilibrium and trajectory to start from:
+#: ``mechanism.FROM_PREVIOUS``.)
 KEEP_ACROSS_ANALYSES = True
 
 

@@ -532,7 +532,6 @@ class MechanismStatic(_Border, newton.NewtonSolver):
         self._init_border(joints, sets)
         self._t_done = None  # time of the last converged solve
         self.initial_negatives = None  # set by initial_state (its acceptance test)
-        self.stale_iterations = 0  # modified Newton steps kept by stale_steps
 
     def supports_reuse(self) -> bool:
         """Only with :attr:`kept_factorization` (then as :meth:`_Border.supports_reuse`)."""
@@ -604,7 +603,7 @@ class MechanismStatic(_Border, newton.NewtonSolver):
         slot per ESL load case, so that a case's next solve (the next design) finds the
         factorization of its own last one (:meth:`stale_steps`).  A new slot starts with
         a matrix of its own and no factorization.  Each slot holds a matrix and
-        a factorization of the plate's size (measured: about 25 MB each at 36 x 18)."""
+        a factorization of the plate's size (measured: about 32 MB each at 36 x 18)."""
         from petsc4py import PETSc
 
         slots = self.__dict__.setdefault("_slots", {})
@@ -668,7 +667,6 @@ class MechanismStatic(_Border, newton.NewtonSolver):
             for v in (y1, y2, x_old):
                 v.destroy()
         self._sync(self.x)
-        self.stale_iterations += kept
         return kept
 
     def set_time(self, t: float) -> None:
@@ -687,8 +685,11 @@ class MechanismStatic(_Border, newton.NewtonSolver):
         self.theta3 = th_new
         self._sync(self.x)
 
-    def place(self, t: float, theta3: float) -> None:
-        """Rigid placement of the flat coupler between A(theta1(t)) and B(theta3)."""
+    def place(self, t: float, theta3: float | None = None) -> None:
+        """Rigid placement of the flat coupler between A(theta1(t)) and B(theta3)
+        (``theta3`` None: the rigid linkage's rocker angle at t)."""
+        if theta3 is None:
+            theta3 = self.mech.rocker_angle(self.mech.crank_angle(t))
         Rm, c = plate_placement(self.joints, t, theta3)
         self.model.space.set_affine(Rm, c)
         self.x.array[:] = self.model.space.q.x.array[: len(self.x.array)]
@@ -943,11 +944,9 @@ class MechanismDynamic(_Border, dynamics.GeneralizedAlphaSolver):
 def static_solver(setup, options=None) -> MechanismStatic:
     """The mechanism's static solver for a built scene, the plate placed rigidly at
     ``dynamics.t_start`` with the rigid linkage's rocker angle."""
-    joints = setup.joints
-    solver = MechanismStatic(setup.model, joints, options or setup.newton_options,
+    solver = MechanismStatic(setup.model, setup.joints, options or setup.newton_options,
                              bc_dofs=setup.bc_dofs)
-    t0 = setup.plan.integrator.t_start
-    solver.place(t0, joints.rssr.rocker_angle(joints.rssr.crank_angle(t0)))
+    solver.place(setup.plan.integrator.t_start)
     return solver
 
 
@@ -1005,7 +1004,7 @@ def initial_state(static: MechanismStatic, program, t0: float, stages,
         negatives = warm_equilibrium(static, program, t0, warm) if warm is not None else None
         if negatives is None:
             if warm is not None:
-                static.place(t0, static.mech.rocker_angle(static.mech.crank_angle(t0)))
+                static.place(t0)
             negatives = dynamics.initial_stages(static, stages, program, t0)
         static.polish()
         static.initial_negatives = negatives
@@ -1069,8 +1068,8 @@ def analyse(setup, keep_states: bool = True, tape=None):
     program = dynamics.program_from_scene(setup.plan)
     t0 = dyn.t_start
     static = static_solver(setup)
-    keep = dynamics.kept(setup)  # the last analysis's initial state and steps, or None
-    keep = {} if keep is None else keep
+    kept = dynamics.kept(setup)  # the last analysis's initial state and steps, or None
+    keep = {} if kept is None else kept
     q0, v0, a0, (th0, w0, b0) = initial_state(static, program, t0, setup.stages,
                                               warm=keep.get("mechanism_initial")
                                               if FROM_PREVIOUS["initial"] else None)
@@ -1089,7 +1088,7 @@ def analyse(setup, keep_states: bool = True, tape=None):
     solver.previous = keep.get("mechanism_steps")
     traj = dynamics.integrate(solver, dyn.t_end, dyn.dt, setup.probes, zero,
                               keep_states, dyn.max_cuts)
-    if keep_states and dynamics.kept(setup) is not None:
+    if keep_states and kept is not None:
         keep["mechanism_steps"] = (list(traj.t), [q.copy() for q in traj.q],
                                    list(traj.extra["theta3"]))
     if names:
