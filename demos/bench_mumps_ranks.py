@@ -1,22 +1,27 @@
 """Benchmark: the MUMPS LDL^T factorization and back-substitution of one planar DEA tangent
-on 1 and on 2 ranks -- the part of the design loop that does not get faster with ranks.
+on 1 and on 2 ranks, of the whole matrix against its free rows alone.
 
 Builds a scene (default: the full 40x40 optimization scene, on its in-plane subspace),
 assembles the tangent of the static solver at the scene's reference state and, for the
-right-hand-side formats ICNTL(20) = (PETSc's choice, 0 centralized, 10 distributed),
-times one factorization and the mean of 50 back-substitutions of a random right-hand
-side.  Run it once per rank count and compare::
+whole constrained matrix (``linsolve.FREE_ROWS = False``: MUMPS on every row, the
+Dirichlet and frozen out-of-plane rows included) and for its free block
+(``linsolve.FreeRowsCholesky``, the default), times one factorization (with its analysis)
+and the mean of 50 back-substitutions of a random right-hand side.  Run it once per rank
+count and compare::
 
     python demos/bench_mumps_ranks.py
     mpiexec -n 2 python demos/bench_mumps_ranks.py
     python demos/bench_mumps_ranks.py --scene planar_dea.toml --divisions 80
 
-Measured (2026-12-24, one idle 2-core machine, 40x40: 20,172 unknowns): factorization
-54-63 ms on 1 rank and 54-57 ms on 2, a back-substitution 3.0-3.7 ms on 1 and 4.1-4.3 ms
-on 2 whatever ICNTL(20) (PETSc passes distributed right-hand sides and solutions, ICNTL(20) =
-10 and ICNTL(21) = 1, on 2 ranks already); the tangent action, a cell loop, takes
-8.4 ms on 1 rank and 4.3 on 2.  So at this size every Krylov iteration of the design
-loop has a serial part of at least its back-substitution (docs/performance.md).
+Measured (2026-12-24, idle 2-core machine, ``--scene planar_dea.toml``): at 40x40 (20,172
+unknowns, 11,119 free) the back-substitution takes 3.57 ms (1 rank) and 4.24 ms (2 ranks)
+with the whole matrix, 1.49 and 1.01 ms with the free rows; the factorization 63.7 and
+56.2 ms against 50.0 and 42.4 ms.  At 80x80 (78,732 unknowns, 44,639 free):
+back-substitution 22.8 / 20.2 ms against 15.5 / 8.6 ms, factorization 364 / 257 ms against
+323 / 224 ms.  MUMPS makes each fixed row (whose only nonzero is its diagonal) a root of
+its own in the elimination forest, and those roots cost more than the rest of the solve: a
+diagonal matrix of 78,732 rows takes 13.8 ms to solve on 1 rank and 27 ms on 2
+(docs/performance.md, "MPI: MUMPS on the free rows alone").
 """
 
 from __future__ import annotations
@@ -36,7 +41,7 @@ SCENES = Path(__file__).parent / "scenes"
 
 def main() -> None:
     from dea_fenicsx.base import scene
-    from dea_fenicsx.solve import problem
+    from dea_fenicsx.solve import linsolve, problem
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--scene", default="planar_dea_optimize_full.toml",
@@ -49,24 +54,25 @@ def main() -> None:
     if args.divisions:
         raw["geometry"]["divisions"] = [args.divisions, args.divisions]
     setup = problem.build(scene.validate(raw))
-    K = problem.static_solver(setup).tangent()
+    solver = problem.static_solver(setup)
+    K = solver.tangent()
     comm = MPI.COMM_WORLD
+    n_free = K.getSize()[0] - comm.allreduce(len(solver.bc_global))
     if comm.rank == 0:
-        print(f"{args.scene}: {K.getSize()[0]} unknowns, {comm.size} rank(s)")
-    for icntl20 in (None, 0, 10):
+        print(f"{args.scene}: {K.getSize()[0]} unknowns, {n_free} free, {comm.size} rank(s)")
+    for free_rows in (False, True):
+        linsolve.FREE_ROWS = free_rows
         ksp = PETSc.KSP().create(K.getComm())
-        ksp.setOperators(K, K)
         ksp.setType("preonly")
         pc = ksp.getPC()
         pc.setType("cholesky")
         pc.setFactorSolverType("mumps")
-        pc.setFactorSetUpSolverType()
-        F = pc.getFactorMatrix()
-        if icntl20 is not None:
-            F.setMumpsIcntl(20, icntl20)
+        linsolve.direct_solver(ksp, K, solver.bc_global, comm.size)
+        ksp.setOperators(K, K)
         comm.Barrier()
         t = time.perf_counter()
         ksp.setUp()
+        comm.Barrier()
         t_factor = time.perf_counter() - t
         b = K.createVecRight()
         b.setRandom()
@@ -78,11 +84,11 @@ def main() -> None:
             ksp.solve(b, x)
         comm.Barrier()
         t_solve = (time.perf_counter() - t) / args.solves
+        negative = linsolve.negative_pivots(pc)
         if comm.rank == 0:
-            asked = "PETSc's" if icntl20 is None else str(icntl20)
-            print(f"  ICNTL(20) {asked:>6} -> {F.getMumpsIcntl(20)}, ICNTL(21) "
-                  f"{F.getMumpsIcntl(21)}: factorization {t_factor * 1e3:7.1f} ms, "
-                  f"back-substitution {t_solve * 1e3:6.2f} ms")
+            label = "free rows" if free_rows else "whole matrix"
+            print(f"  {label:12s}: factorization {t_factor * 1e3:7.1f} ms, "
+                  f"back-substitution {t_solve * 1e3:6.2f} ms, negative pivots {negative}")
         for obj in (ksp, b, x):
             obj.destroy()
 

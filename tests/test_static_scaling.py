@@ -12,7 +12,7 @@ import pytest
 
 from dea_fenicsx.base import scene
 from dea_fenicsx.base.scene import SceneError
-from dea_fenicsx.solve import problem
+from dea_fenicsx.solve import linsolve, problem
 
 SCENE = Path(__file__).resolve().parents[1] / "demos" / "scenes" / "planar_dea.toml"
 
@@ -73,11 +73,11 @@ def test_blr_reaches_the_kept_factorization_and_leaves_the_answer():
     assert np.max(np.abs(u1 - u0)) <= 1e-10 * np.max(np.abs(u0))
     solver = problem.static_solver(setup)
     solver.converged_inertia()  # the kept factorization (solver.newton = 'reuse')
-    F = solver.reuse.ksp.getPC().getFactorMatrix()
+    F = linsolve.factor_matrix(solver.reuse.ksp.getPC())
     assert F.getMumpsIcntl(35) == 2
     assert F.getMumpsCntl(7) == pytest.approx(1e-2)
-    # the full Newton's SNES factorizations stay exact
-    assert solver.snes.getKSP().getPC().getFactorSolverType() == "mumps"
+    # the full Newton's SNES factorizations stay exact (no MUMPS controls of their own)
+    assert linsolve.mumps_controls(1, solver.snes.getKSP().getPC().getPythonContext().config) == {}
 
 
 def test_blr_tolerance_is_checked():

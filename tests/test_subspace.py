@@ -148,7 +148,8 @@ def test_inertia_counts_the_out_of_plane_block():
     """A compressed flat plate (pinned frame, 10 % equibiaxial shortening, thin and
     compressible so that its bending stiffness is small) has buckling modes: negative
     eigenvalues of the out-of-plane block only.  The subspace solver counts the same number
-    as the full plate's factorization."""
+    as the full plate's factorization, at two states in turn (the second count reuses the
+    block's MUMPS analysis, kinematics.KEEP_BLOCK_ANALYSIS)."""
     raw = _raw("planar_dea")
     raw["geometry"]["divisions"] = [8, 8]
     raw["plate"]["thickness"] = 2e-4
@@ -162,11 +163,13 @@ def test_inertia_counts_the_out_of_plane_block():
         r["plate"]["subspace"] = sub
         setup = problem.build(scene.validate(r))
         plan = setup.plan  # the homogeneous plane-stress state of the shortened film
-        l3 = homogeneous_thickness_stretch(0.9, plan.mu, plan.bulk, "logJ")
-        setup.space.set_affine(np.diag([0.9, 0.9, l3]))
         solver = newton.NewtonSolver(setup.model, setup.bc_dofs)
-        counts[sub] = (solver.converged_inertia(), solver.negative_eigenvalues())
-    assert counts["full"][0] > 0
+        counts[sub] = []
+        for lam in (0.9, 0.96):
+            l3 = homogeneous_thickness_stretch(lam, plan.mu, plan.bulk, "logJ")
+            setup.space.set_affine(np.diag([lam, lam, l3]))
+            counts[sub].append((solver.converged_inertia(), solver.negative_eigenvalues()))
+    assert counts["full"][0][0] > counts["full"][1][0] > 0
     assert counts["in_plane"] == counts["full"]
 
 

@@ -50,6 +50,10 @@ from dea_fenicsx.base.plan import OUT_OF_PLANE
 
 # Field offsets of the ANCF vertex block q_k = [r, r_x, r_y, r_z] (3 components each).
 FIELDS = {"r": 0, "r_x": 1, "r_y": 2, "r_z": 3}
+KEEP_BLOCK_ANALYSIS = True
+"""Keep the out-of-plane block's MUMPS instance (its analysis) from one inertia count to the
+next (:meth:`PlateSpace.frozen_negative_eigenvalues`); False: a fresh one each time."""
+
 # Vertices of the DOLFINx reference quadrilateral, in its (tensor-product) order.
 _REF_VERTICES = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, 1.0]])
 
@@ -264,8 +268,11 @@ class PlateSpace:
         plate's inertia is that of the in-plane block plus this one: the wrinkling and
         buckling modes still count.  MUMPS :math:`LDL^T`, INFOG(12), with null-pivot
         detection (ICNTL(24) = 1: the zero block of a stress-free membrane has no negative
-        eigenvalue, and round-off must not invent one); the factorization is freed after
-        each call.
+        eigenvalue, and round-off must not invent one).  With :data:`KEEP_BLOCK_ANALYSIS`
+        the MUMPS instance is kept, so the next count is a numeric factorization alone
+        (the block's pattern never changes; the planar DEA at 80x80, twelve counts: 2.15 s
+        on 1 rank and 1.15 s on 2, against 2.51 and 1.60 s with a fresh analysis each
+        time); else it is freed after each call.
         """
         from petsc4py import PETSc
 
@@ -309,10 +316,11 @@ class PlateSpace:
             blk["icntl"] = True
         ksp.setUp()
         n = int(ksp.getPC().getFactorMatrix().getMumpsInfog(12))
-        # free the factorization now: a MUMPS factorization kept until the space is
-        # collected corrupted the heap of the next one ('munmap_chunk(): invalid pointer')
-        ksp.reset()
-        blk["icntl"] = False
+        if not KEEP_BLOCK_ANALYSIS:
+            # free the factorization now: a MUMPS factorization kept until the space is
+            # collected corrupted the heap of the next one ('munmap_chunk(): invalid pointer')
+            ksp.reset()
+            blk["icntl"] = False
         return n
 
     def prolong(self) -> None:

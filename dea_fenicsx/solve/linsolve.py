@@ -9,6 +9,14 @@ historical ones.  The MUMPS controls themselves are set on the factor matrix by
 :func:`configure_factor` (NewtonSolver clears its prefixed options before MUMPS would read
 them).
 
+What MUMPS factorizes is the free block of the constrained tangent alone
+(:class:`FreeRowsCholesky`, :func:`direct_solver`; switch :data:`FREE_ROWS`): the
+Dirichlet rows, and on the in-plane subspace the frozen out-of-plane unknowns (5 of 12 per
+vertex), are decoupled rows with a positive diagonal, solved by a division.  The answer is
+the same (the whole matrix's to round-off), the inertia too; the back-substitutions are
+1.5-2.4 times faster on one rank and 2.3-4.2 times faster on two, where MUMPS spent more on
+the fixed rows than on the rest (see the class).
+
 MUMPS settings: the ordering ``mat_mumps_icntl_7`` (``"metis"``, ``"pord"``, ``"amd"``,
 ``"amf"``, ``"scotch"``, ``"qamd"``, ``"auto"``), parallel analysis with ParMETIS or
 PT-Scotch on more than one process (``icntl_28 = 2``, ``icntl_29``), block low-rank
@@ -43,6 +51,8 @@ stepping and 3x the run time).
 from __future__ import annotations
 
 from dataclasses import dataclass
+
+import numpy as np
 
 ORDERINGS = {"amd": 0, "amf": 2, "scotch": 3, "pord": 4, "metis": 5, "qamd": 6, "auto": 7}
 PARALLEL_ORDERINGS = {"ptscotch": 1, "parmetis": 2}
@@ -151,3 +161,125 @@ def set_controls(pc, n_ranks: int = 1, config: LinearSolverSettings | None = Non
         else:
             F.setMumpsCntl(idx, float(val))
 
+
+
+# -- the factorization of the free rows -------------------------------------------------------
+FREE_ROWS = True
+"""Factorize only the free block of a constrained tangent (:class:`FreeRowsCholesky`);
+False: MUMPS on the whole matrix, Dirichlet rows included (the former solver)."""
+
+
+class FreeRowsCholesky:
+    r"""PETSc python PC: :math:`LDL^T` (MUMPS) of the free block of a constrained matrix.
+
+    The solvers' tangent :math:`K` has its Dirichlet rows and columns zeroed but for a
+    positive diagonal :math:`d` (``zeroRowsColumns``; on the in-plane subspace the frozen
+    out-of-plane unknowns too: 5 of 12 per vertex).  So, with :math:`f` the free and
+    :math:`c` the fixed rows,
+
+    .. math::  K = \begin{pmatrix} K_{ff} & 0 \\ 0 & D \end{pmatrix},\qquad
+               x_f = K_{ff}^{-1} b_f,\quad x_c = b_c / d_c,
+
+    and by Sylvester the inertia of :math:`K` is that of :math:`K_{ff}` plus the
+    negative entries of :math:`d` (none for the solvers' :math:`d` = ``bc_scale`` > 0).
+    The result is the solve of :math:`K` itself; only :math:`K_{ff}` goes to MUMPS, which
+    otherwise treats each fixed row as a root of its own elimination forest, at a cost
+    above that of the rest of a back-substitution.  Measured on the planar DEA's tangent
+    (``demos/bench_mumps_ranks.py``): at 80x80 (78,732 unknowns, 44,639 free) a
+    back-substitution 22.8 -> 15.5 ms on 1 rank and 20.2 -> 8.6 ms on 2, a factorization
+    364 -> 323 ms and 257 -> 224 ms; at 40x40 the back-substitution 3.57 -> 1.49 ms
+    (1 rank) and 4.24 -> 1.01 ms (2 ranks).
+
+    ``fixed``: the owned global row indices of the fixed rows (the same set at every
+    setup); ``config``: the MUMPS controls (:func:`set_controls`).
+    """
+
+    def __init__(self, fixed: np.ndarray, config: LinearSolverSettings | None = None):
+        self.fixed = np.unique(np.asarray(fixed, dtype=np.int64))
+        self.config = config
+        self.ksp = None  # the inner KSP: preonly + MUMPS Cholesky on K_ff
+        self.K_ff = None
+
+    def setUp(self, pc) -> None:
+        from petsc4py import PETSc
+
+        _, P = pc.getOperators()
+        comm = P.getComm()
+        if self.ksp is None:
+            lo, hi = P.getOwnershipRange()
+            free = np.setdiff1d(np.arange(lo, hi, dtype=np.int64), self.fixed)
+            self.is_free = PETSc.IS().createGeneral(free.astype(PETSc.IntType), comm=comm)
+            self.fixed_local = (self.fixed - lo).astype(np.int32)
+        self.K_ff = P.createSubMatrix(self.is_free, self.is_free, submat=self.K_ff)
+        d = P.getDiagonal()
+        self.d_fixed = d.array_r[self.fixed_local].copy()
+        if self.ksp is None:
+            self.negative_fixed = int(comm.tompi4py().allreduce(int(np.sum(self.d_fixed < 0))))
+            ksp = PETSc.KSP().create(comm)
+            ksp.setType("preonly")
+            inner = ksp.getPC()
+            inner.setType("cholesky")
+            inner.setFactorSolverType("mumps")
+            ksp.setOperators(self.K_ff, self.K_ff)
+            set_controls(inner, comm.getSize(), self.config)
+            self.ksp = ksp
+            self.b_f, self.x_f = self.K_ff.createVecRight(), self.K_ff.createVecRight()
+            self.scatter = PETSc.Scatter().create(d, self.is_free, self.b_f, None)
+        d.destroy()
+        self.ksp.setOperators(self.K_ff, self.K_ff)
+        self.ksp.setUp()
+        reason = self.ksp.getPC().getFailedReason()
+        if reason != 0:  # (a failed factorization fails the outer PC: the KSP says so)
+            pc.setFailedReason(reason)
+
+    def apply(self, pc, b, x) -> None:
+        from petsc4py import PETSc
+
+        insert, fwd = PETSc.InsertMode.INSERT, PETSc.ScatterMode.FORWARD
+        self.scatter.scatter(b, self.b_f, insert, fwd)
+        self.ksp.solve(self.b_f, self.x_f)
+        self.scatter.scatter(self.x_f, x, insert, PETSc.ScatterMode.REVERSE)
+        x.array[self.fixed_local] = b.array_r[self.fixed_local] / self.d_fixed
+
+    def factor(self):
+        """The MUMPS factor matrix of :math:`K_{ff}` (for its INFOG/RINFOG)."""
+        return self.ksp.getPC().getFactorMatrix()
+
+    def destroy(self, pc=None) -> None:
+        for obj in (self.ksp, self.K_ff, getattr(self, "b_f", None),
+                    getattr(self, "x_f", None), getattr(self, "scatter", None),
+                    getattr(self, "is_free", None)):
+            if obj is not None:
+                obj.destroy()
+        self.ksp = self.K_ff = None
+
+
+def direct_solver(ksp, K, fixed: np.ndarray, n_ranks: int = 1,
+                  config: LinearSolverSettings | None = None) -> None:
+    """Make ``ksp``'s PC the MUMPS :math:`LDL^T` of the constrained matrix ``K``: with
+    :data:`FREE_ROWS` a :class:`FreeRowsCholesky` of its free rows (``fixed``: the owned
+    global indices of its Dirichlet rows), else Cholesky of the whole matrix
+    (:func:`configure_factor`).  The KSP type is left as it is."""
+    if not FREE_ROWS:
+        configure_factor(ksp, K, n_ranks, config)
+        return
+    pc = ksp.getPC()
+    pc.setType("python")
+    pc.setPythonContext(FreeRowsCholesky(fixed, config))
+    ksp.setOperators(K, K)
+
+
+def factor_matrix(pc):
+    """The MUMPS factor matrix behind ``pc`` (Cholesky, or :class:`FreeRowsCholesky`)."""
+    if pc.getType() == "python":
+        return pc.getPythonContext().factor()
+    return pc.getFactorMatrix()
+
+
+def negative_pivots(pc) -> int:
+    """Negative eigenvalues of the matrix factorized by ``pc`` (Sylvester): MUMPS's
+    INFOG(12), plus :class:`FreeRowsCholesky`'s negative fixed diagonal entries."""
+    if pc.getType() == "python":
+        ctx = pc.getPythonContext()
+        return int(ctx.factor().getMumpsInfog(12)) + ctx.negative_fixed
+    return int(pc.getFactorMatrix().getMumpsInfog(12))

@@ -622,8 +622,8 @@ class MechanismStatic(_Border, newton.NewtonSolver):
             ksp.setType("preonly")
             ksp.getPC().setType("cholesky")
             ksp.getPC().setFactorSolverType("mumps")
-            linsolve.configure_factor(ksp, self.K, self.K.getComm().size,
-                                      self.options.linear)
+            linsolve.direct_solver(ksp, self.K, self.bc_global, self.K.getComm().size,
+                                   self.options.linear)
             self._border_data, self._factor_norm = None, math.inf
         self.snes.setKSP(ksp)
         self._slot = key

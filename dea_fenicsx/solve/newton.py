@@ -146,7 +146,7 @@ class NewtonSolver:
                                                    space.mesh.comm.size)}.items():
             opts[prefix + key] = val
         snes.setFromOptions()
-        linsolve.configure_factor(snes.getKSP(), self.K, space.mesh.comm.size)
+        linsolve.direct_solver(snes.getKSP(), self.K, self.bc_global, space.mesh.comm.size)
         for key in list(opts.getAll()):
             if key.startswith(prefix):
                 opts.delValue(key)
@@ -457,7 +457,7 @@ class NewtonSolver:
             return self.reuse.inertia
         pc = self.snes.getKSP().getPC()
         try:
-            return int(pc.getFactorMatrix().getMumpsInfog(12)) + self._frozen_negatives
+            return linsolve.negative_pivots(pc) + self._frozen_negatives
         except Exception:  # not factorized yet
             return -1
 

@@ -383,7 +383,7 @@ def linear_record(solver) -> dict:
            "krylov_iterations": int(reuse.krylov_iterations) if reuse is not None else 0,
            "blr_tolerance": float(cfg.blr_tolerance) if reuse is not None else 0.0}
     if reuse is not None and reuse.factorized:
-        F = reuse.ksp.getPC().getFactorMatrix()
+        F = linsolve.factor_matrix(reuse.ksp.getPC())
         rec.update(flops=float(F.getMumpsRinfog(3)), factor_entries=float(F.getMumpsInfog(29)),
                    max_front=int(F.getMumpsInfog(11)))
     return rec

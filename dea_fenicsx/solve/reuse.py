@@ -163,6 +163,10 @@ class FactorReuse:
         pc.setFactorSolverType("mumps")
         ksp.setFromOptions()
         del opts[prefix + "ksp_gmres_modifiedgramschmidt"]
+        self._controls = linsolve.FREE_ROWS  # (else set at the first factorization)
+        linsolve.direct_solver(ksp, self.P, solver.bc_global, comm.getSize(),
+                               getattr(solver.options, "linear", None))
+        ksp.setOperators(self.A, self.P)
         ksp.setComputeEigenvalues(True)
         self.ksp = ksp
         self.factorizations = 0
@@ -197,14 +201,13 @@ class FactorReuse:
         K = self.solver.tangent()
         K.copy(self.P, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
         self.ksp.setOperators(self.A, self.P)
-        if self.factorizations == 0:  # the MUMPS controls of solve.linsolve (none by default)
+        if self.factorizations == 0 and not self._controls:  # the MUMPS controls of linsolve
             linsolve.set_controls(self.ksp.getPC(), self.P.getComm().getSize(),
                                   getattr(self.solver.options, "linear", None))
         self.ksp.setUp()
         pc = self.ksp.getPC()
         # MUMPS's count (Sylvester), plus the out-of-plane block's on the subspace
-        self.inertia = (int(pc.getFactorMatrix().getMumpsInfog(12))
-                        + self.solver.frozen_negatives())
+        self.inertia = linsolve.negative_pivots(pc) + self.solver.frozen_negatives()
         self.factorizations += 1
         self._cycle = []  # Krylov costs of the problems solved with this factorization
         model = self.solver.model
