@@ -105,8 +105,8 @@ def test_free_rows_solve_and_inertia_are_those_of_the_whole_matrix(shift, d, mon
     pivots are the whole matrix's (Sylvester), a negative fixed diagonal included; the
     eigenvalues of the stencil are 2 - 2 cos(k pi / (n + 1)) - shift, so shift 2.5 makes
     about a quarter of the free ones negative."""
-    n = 60
-    fixed = np.array([0, 7, 8, 30, 59])
+    n = 40
+    fixed = np.array([0, 7, 8, 20, 30, 39])  # 15 %: above FREE_ROWS_MIN_FRACTION
     A = _constrained_matrix(n, fixed, d, shift)
     x = {}
     neg = {}
@@ -136,3 +136,11 @@ def test_free_rows_give_the_static_solution_of_the_whole_matrix(monkeypatch):
     u0, neg0, _ = _solve(6)
     assert neg1 == neg0
     assert np.max(np.abs(u1 - u0)) <= 1e-10 * np.max(np.abs(u0))
+
+
+def test_few_fixed_rows_keep_the_whole_matrix(monkeypatch):
+    """Below FREE_ROWS_MIN_FRACTION of fixed rows the whole matrix is factorized (the free
+    block's extraction would cost more than the fixed rows do)."""
+    fixed = np.array([0, 39])
+    A = _constrained_matrix(40, fixed, 3.0, 0.0)
+    assert _direct(A, True, fixed, monkeypatch).getPC().getType() == "cholesky"

@@ -168,6 +168,13 @@ FREE_ROWS = True
 """Factorize only the free block of a constrained tangent (:class:`FreeRowsCholesky`);
 False: MUMPS on the whole matrix, Dirichlet rows included (the former solver)."""
 
+FREE_ROWS_MIN_FRACTION = 0.1
+"""... and only where the fixed rows are at least this fraction of the matrix: the free
+block is a copy of most of the matrix, extracted at every factorization, which pays where
+many rows are fixed (the in-plane subspace: 43 % at 80x80) and not where few are (the RSSR
+coupler: its full run took 71.9 s and 969 MB against 66.7 s and 833 MB with the whole
+matrix)."""
+
 
 class FreeRowsCholesky:
     r"""PETSc python PC: :math:`LDL^T` (MUMPS) of the free block of a constrained matrix.
@@ -258,9 +265,11 @@ def direct_solver(ksp, K, fixed: np.ndarray, n_ranks: int = 1,
                   config: LinearSolverSettings | None = None) -> None:
     """Make ``ksp``'s PC the MUMPS :math:`LDL^T` of the constrained matrix ``K``: with
     :data:`FREE_ROWS` a :class:`FreeRowsCholesky` of its free rows (``fixed``: the owned
-    global indices of its Dirichlet rows), else Cholesky of the whole matrix
-    (:func:`configure_factor`).  The KSP type is left as it is."""
-    if not FREE_ROWS:
+    global indices of its Dirichlet rows) if they are at least
+    :data:`FREE_ROWS_MIN_FRACTION` of the rows, else Cholesky of the whole matrix
+    (:func:`configure_factor`).  The KSP type is left as it is.  Collective."""
+    n_fixed = K.getComm().tompi4py().allreduce(len(fixed))
+    if not FREE_ROWS or n_fixed < FREE_ROWS_MIN_FRACTION * K.getSize()[0]:
         configure_factor(ksp, K, n_ranks, config)
         return
     pc = ksp.getPC()
