@@ -64,9 +64,6 @@ def main() -> None:
         linsolve.FREE_ROWS = free_rows
         ksp = PETSc.KSP().create(K.getComm())
         ksp.setType("preonly")
-        pc = ksp.getPC()
-        pc.setType("cholesky")
-        pc.setFactorSolverType("mumps")
         linsolve.direct_solver(ksp, K, solver.bc_global, comm.size)
         ksp.setOperators(K, K)
         comm.Barrier()
@@ -84,7 +81,7 @@ def main() -> None:
             ksp.solve(b, x)
         comm.Barrier()
         t_solve = (time.perf_counter() - t) / args.solves
-        negative = linsolve.negative_pivots(pc)
+        negative = linsolve.negative_pivots(ksp.getPC())
         if comm.rank == 0:
             label = "free rows" if free_rows else "whole matrix"
             print(f"  {label:12s}: factorization {t_factor * 1e3:7.1f} ms, "

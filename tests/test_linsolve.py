@@ -90,8 +90,6 @@ def _direct(A, free_rows: bool, fixed, monkeypatch):
     monkeypatch.setattr(linsolve, "FREE_ROWS", free_rows)
     ksp = PETSc.KSP().create(PETSc.COMM_SELF)
     ksp.setType("preonly")
-    ksp.getPC().setType("cholesky")
-    ksp.getPC().setFactorSolverType("mumps")
     linsolve.direct_solver(ksp, A, fixed)
     ksp.setOperators(A, A)
     ksp.setUp()

@@ -205,7 +205,7 @@ class FreeRowsCholesky:
         self.fixed = np.unique(np.asarray(fixed, dtype=np.int64))
         self.config = config
         self.ksp = None  # the inner KSP: preonly + MUMPS Cholesky on K_ff
-        self.K_ff = None
+        self.K_ff = self.is_free = self.scatter = self.b_f = self.x_f = None
 
     def setUp(self, pc) -> None:
         from petsc4py import PETSc
@@ -220,8 +220,8 @@ class FreeRowsCholesky:
         self.K_ff = P.createSubMatrix(self.is_free, self.is_free, submat=self.K_ff)
         d = P.getDiagonal()
         self.d_fixed = d.array_r[self.fixed_local].copy()
+        self.negative_fixed = int(comm.tompi4py().allreduce(int(np.sum(self.d_fixed < 0))))
         if self.ksp is None:
-            self.negative_fixed = int(comm.tompi4py().allreduce(int(np.sum(self.d_fixed < 0))))
             ksp = PETSc.KSP().create(comm)
             ksp.setType("preonly")
             inner = ksp.getPC()
@@ -235,9 +235,8 @@ class FreeRowsCholesky:
         d.destroy()
         self.ksp.setOperators(self.K_ff, self.K_ff)
         self.ksp.setUp()
-        reason = self.ksp.getPC().getFailedReason()
-        if reason != 0:  # (a failed factorization fails the outer PC: the KSP says so)
-            pc.setFailedReason(reason)
+        # a failed factorization fails the outer PC (the KSP says so), a good one clears it
+        pc.setFailedReason(self.ksp.getPC().getFailedReason())
 
     def apply(self, pc, b, x) -> None:
         from petsc4py import PETSc
@@ -253,26 +252,26 @@ class FreeRowsCholesky:
         return self.ksp.getPC().getFactorMatrix()
 
     def destroy(self, pc=None) -> None:
-        for obj in (self.ksp, self.K_ff, getattr(self, "b_f", None),
-                    getattr(self, "x_f", None), getattr(self, "scatter", None),
-                    getattr(self, "is_free", None)):
+        for obj in (self.ksp, self.K_ff, self.b_f, self.x_f, self.scatter, self.is_free):
             if obj is not None:
                 obj.destroy()
-        self.ksp = self.K_ff = None
+        self.ksp = self.K_ff = self.is_free = self.scatter = self.b_f = self.x_f = None
 
 
 def direct_solver(ksp, K, fixed: np.ndarray, n_ranks: int = 1,
                   config: LinearSolverSettings | None = None) -> None:
-    """Make ``ksp``'s PC the MUMPS :math:`LDL^T` of the constrained matrix ``K``: with
-    :data:`FREE_ROWS` a :class:`FreeRowsCholesky` of its free rows (``fixed``: the owned
-    global indices of its Dirichlet rows) if they are at least
-    :data:`FREE_ROWS_MIN_FRACTION` of the rows, else Cholesky of the whole matrix
+    """Make ``ksp``'s PC the MUMPS :math:`LDL^T` of the constrained matrix ``K``, with the
+    MUMPS controls of ``config``: with :data:`FREE_ROWS` a :class:`FreeRowsCholesky` of its
+    free rows (``fixed``: the owned global indices of its Dirichlet rows) if they are at
+    least :data:`FREE_ROWS_MIN_FRACTION` of the rows, else Cholesky of the whole matrix
     (:func:`configure_factor`).  The KSP type is left as it is.  Collective."""
+    pc = ksp.getPC()
     n_fixed = K.getComm().tompi4py().allreduce(len(fixed))
     if not FREE_ROWS or n_fixed < FREE_ROWS_MIN_FRACTION * K.getSize()[0]:
+        pc.setType("cholesky")
+        pc.setFactorSolverType("mumps")
         configure_factor(ksp, K, n_ranks, config)
         return
-    pc = ksp.getPC()
     pc.setType("python")
     pc.setPythonContext(FreeRowsCholesky(fixed, config))
     ksp.setOperators(K, K)

@@ -620,8 +620,6 @@ class MechanismStatic(_Border, newton.NewtonSolver):
             self.K.zeroRowsColumns(self.bc_global, diag=self.bc_scale)
             ksp = PETSc.KSP().create(self.K.getComm())
             ksp.setType("preonly")
-            ksp.getPC().setType("cholesky")
-            ksp.getPC().setFactorSolverType("mumps")
             linsolve.direct_solver(ksp, self.K, self.bc_global, self.K.getComm().size,
                                    self.options.linear)
             self._border_data, self._factor_norm = None, math.inf

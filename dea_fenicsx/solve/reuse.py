@@ -158,12 +158,8 @@ class FactorReuse:
         ksp.setPCSide(PETSc.PC.Side.RIGHT)
         ksp.setNormType(PETSc.KSP.NormType.UNPRECONDITIONED)
         ksp.setInitialGuessNonzero(False)
-        pc = ksp.getPC()
-        pc.setType("cholesky")
-        pc.setFactorSolverType("mumps")
         ksp.setFromOptions()
         del opts[prefix + "ksp_gmres_modifiedgramschmidt"]
-        self._controls = linsolve.FREE_ROWS  # (else set at the first factorization)
         linsolve.direct_solver(ksp, self.P, solver.bc_global, comm.getSize(),
                                getattr(solver.options, "linear", None))
         ksp.setOperators(self.A, self.P)
@@ -201,9 +197,6 @@ class FactorReuse:
         K = self.solver.tangent()
         K.copy(self.P, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
         self.ksp.setOperators(self.A, self.P)
-        if self.factorizations == 0 and not self._controls:  # the MUMPS controls of linsolve
-            linsolve.set_controls(self.ksp.getPC(), self.P.getComm().getSize(),
-                                  getattr(self.solver.options, "linear", None))
         self.ksp.setUp()
         pc = self.ksp.getPC()
         # MUMPS's count (Sylvester), plus the out-of-plane block's on the subspace
